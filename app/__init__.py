@@ -1,0 +1,1 @@
+"""Entry points: the ``ges-drs`` command line (and, with later work, the dashboard and the trainer)."""

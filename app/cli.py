@@ -1,0 +1,76 @@
+"""The ``ges-drs`` command: ``ges-drs COMMAND [SUBCOMMAND] [FLAGS]``.
+
+Each leaf command is a typed config dataclass parsed by tyro. Commands are imported only when chosen, so
+``ges-drs --help`` answers without loading JAX.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Command:
+    """A leaf command: ``module:function`` taking the parsed config, and ``module:ConfigClass``."""
+
+    summary: str
+    config: str
+    run: str
+
+
+COMMANDS: dict[str, dict[str, Command] | Command] = {
+    "bench": {
+        "sims": Command(
+            "time the simulators: forward, gradient, population rollouts/s, reality episodes/s",
+            config="benchmarks.sims:SimsBenchmark",
+            run="benchmarks.sims:run",
+        ),
+    },
+}
+
+
+def _load(reference: str):
+    module_name, attribute = reference.split(":")
+    return getattr(importlib.import_module(module_name), attribute)
+
+
+def _usage(prefix: str, table: dict[str, dict[str, Command] | Command]) -> str:
+    lines = [f"usage: {prefix} COMMAND [FLAGS]", "", "commands:"]
+    for name, entry in table.items():
+        if isinstance(entry, Command):
+            lines.append(f"  {name:<12} {entry.summary}")
+        else:
+            for sub, command in entry.items():
+                lines.append(f"  {name} {sub:<{max(1, 11 - len(name))}} {command.summary}")
+    lines.append("")
+    lines.append(f"'{prefix} COMMAND --help' describes a command's flags.")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import tyro
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    prefix, table = "ges-drs", COMMANDS
+    while True:
+        if not args or args[0] in ("-h", "--help"):
+            print(_usage(prefix, table))
+            return 0 if args else 2
+        name = args.pop(0)
+        if name not in table:
+            print(f"{prefix}: unknown command {name!r}; available: {', '.join(table)}", file=sys.stderr)
+            print(_usage(prefix, table), file=sys.stderr)
+            return 2
+        entry, prefix = table[name], f"{prefix} {name}"
+        if isinstance(entry, Command):
+            break
+        table = entry
+    config = tyro.cli(_load(entry.config), args=args, prog=prefix, description=entry.summary)
+    return int(_load(entry.run)(config) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

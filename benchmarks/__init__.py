@@ -1,0 +1,1 @@
+"""Speed and sample-efficiency benchmarks that print comparable figures."""

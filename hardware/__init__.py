@@ -1,0 +1,1 @@
+"""The pendulum rig: serial protocol, driver and emulator."""

@@ -1,0 +1,1 @@
+"""Evolutionary strategies and first-order baselines over flat parameter vectors."""

@@ -1,0 +1,1 @@
+"""Differentiable robot simulators in JAX, and (in ``sims.reality``) pymunk models of the real systems."""

@@ -1,0 +1,265 @@
+"""DiffTaichi's mass-spring robots as a JAX differentiable simulator.
+
+Physics, controller and contact rules follow DiffTaichi's ``examples/mass_spring.py`` step for step, so
+that trajectories and gradients match its reference output in float32 (see ``tests/test_mass_spring.py``).
+The contact rule is selectable: ``toi=False`` is DiffTaichi's naive rule (a point below the ground that
+moves down is stopped, and keeps its position for the step), ``toi=True`` its time-of-impact fix (the point
+moves until it reaches the ground within the step, then stops), which is what makes the gradient useful.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+from dataclasses import dataclass
+from importlib import resources
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+DT = 0.004
+DEFAULT_STEPS = 682
+GRAVITY = -4.8
+GROUND_HEIGHT = 0.1
+DAMPING = 15.0
+SPRING_OMEGA = 10
+N_SINE_WAVES = 10
+N_HIDDEN = 32
+GOAL = (0.9, 0.2)
+HEAD_ID = 0
+# Below this downward speed a point is treated as resting, as in DiffTaichi's TOI rule.
+TOI_SPEED_EPSILON = 1e-4
+# Added to a spring's length so that a collapsed spring has a finite direction.
+LENGTH_EPSILON = 1e-4
+OBSERVATION_SCALE = 0.05
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A mass-spring robot: unit point masses at rest and springs between them.
+
+    Stored as tuples so that a robot is hashable and can be a static argument of ``jax.jit``.
+    """
+
+    name: str
+    points: tuple[tuple[float, float], ...]
+    springs: tuple[tuple[int, int, float, float, float], ...]
+
+    @property
+    def n_points(self) -> int:
+        return len(self.points)
+
+    @property
+    def n_springs(self) -> int:
+        return len(self.springs)
+
+    @property
+    def n_inputs(self) -> int:
+        return N_SINE_WAVES + 4 * self.n_points + 2
+
+    @property
+    def anchors(self) -> tuple[np.ndarray, np.ndarray]:
+        springs = np.asarray(self.springs)
+        return springs[:, 0].astype(np.int32), springs[:, 1].astype(np.int32)
+
+    @property
+    def rest_length(self) -> np.ndarray:
+        return np.asarray(self.springs)[:, 2]
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        return np.asarray(self.springs)[:, 3]
+
+    @property
+    def actuation(self) -> np.ndarray:
+        """Relative length change per unit of activation; 0 marks a passive spring."""
+        return np.asarray(self.springs)[:, 4]
+
+    @property
+    def param_shapes(self) -> dict[str, tuple[int, ...]]:
+        return {
+            "w1": (N_HIDDEN, self.n_inputs),
+            "b1": (N_HIDDEN,),
+            "w2": (self.n_springs, N_HIDDEN),
+            "b2": (self.n_springs,),
+        }
+
+
+@functools.cache
+def _robot_table() -> dict[str, Robot]:
+    text = resources.files("sims").joinpath("data/robots.json").read_text()
+    table = json.loads(text)
+    return {
+        name: Robot(
+            name=name,
+            points=tuple((float(x), float(y)) for x, y in entry["points"]),
+            springs=tuple(
+                (int(a), int(b), float(rest), float(stiff), float(act))
+                for a, b, rest, stiff, act in entry["springs"]
+            ),
+        )
+        for name, entry in sorted(table.items())
+        if not name.startswith("_")  # "_columns" documents the file's layout
+    }
+
+
+ROBOT_NAMES: tuple[str, ...] = ("robotA", "robotB", "robotC", "robotD")
+
+
+def get_robot(robot: str | Robot) -> Robot:
+    """Return the robot of that name (``"robotA"`` .. ``"robotD"``), or the robot object itself."""
+    if isinstance(robot, Robot):
+        return robot
+    table = _robot_table()
+    if robot not in table:
+        raise ValueError(f"unknown robot {robot!r}; valid names: {', '.join(table)}")
+    return table[robot]
+
+
+class Rollout(NamedTuple):
+    """A simulated episode. Row ``t`` of ``act`` is the activation computed from state ``t``; it drives the
+    step to state ``t + 1``, so the last row is zero (no step follows), as in DiffTaichi."""
+
+    x: jax.Array  # (steps, n_points, 2)
+    v: jax.Array  # (steps, n_points, 2)
+    act: jax.Array  # (steps, n_springs)
+    loss: jax.Array  # scalar: minus the head's final x
+
+
+def init_params(robot: str | Robot, key: jax.Array) -> dict[str, jax.Array]:
+    """DiffTaichi's initial policy scales: Glorot-like normal weights scaled by 2 and 3, zero biases.
+
+    float32 by default, float64 when JAX's x64 mode is on.
+    """
+    robot = get_robot(robot)
+    dtype = jnp.zeros(()).dtype
+    key_w1, key_w2 = jax.random.split(key)
+    w1_scale = math.sqrt(2 / (N_HIDDEN + robot.n_inputs)) * 2
+    w2_scale = math.sqrt(2 / (N_HIDDEN + robot.n_springs)) * 3
+    return {
+        "w1": jax.random.normal(key_w1, (N_HIDDEN, robot.n_inputs), dtype) * w1_scale,
+        "b1": jnp.zeros((N_HIDDEN,), dtype),
+        "w2": jax.random.normal(key_w2, (robot.n_springs, N_HIDDEN), dtype) * w2_scale,
+        "b2": jnp.zeros((robot.n_springs,), dtype),
+    }
+
+
+def validate_params(robot: Robot, params: dict) -> None:
+    """Raise ``ValueError`` naming the key and the shapes when ``params`` does not fit ``robot``."""
+    if not hasattr(params, "keys"):
+        raise ValueError(f"params must be a dict with keys w1, b1, w2, b2, got {type(params).__name__}")
+    for key, shape in robot.param_shapes.items():
+        if key not in params:
+            raise ValueError(f"params is missing {key!r} (expected shape {shape} for {robot.name})")
+        given = tuple(np.shape(params[key]))
+        if given != shape:
+            raise ValueError(f"params[{key!r}] has shape {given}, expected {shape} for {robot.name}")
+    extra = set(params.keys()) - set(robot.param_shapes)
+    if extra:
+        raise ValueError(f"params has unexpected keys {sorted(extra)}; expected w1, b1, w2, b2")
+
+
+def controller_inputs(robot: Robot, t: jax.Array, x: jax.Array, v: jax.Array) -> jax.Array:
+    """The policy's observation at state ``t``: 10 phase-shifted sines of time, each point's offset from
+    the centroid and its velocity (scaled by 0.05), and the goal's offset from the centroid."""
+    dtype = x.dtype
+    center = jnp.sum(x, axis=0) * jnp.asarray(1.0 / robot.n_points, dtype)
+    phase = (SPRING_OMEGA * t).astype(dtype) * jnp.asarray(DT, dtype)
+    shifts = jnp.asarray([2 * math.pi / N_SINE_WAVES * j for j in range(N_SINE_WAVES)], dtype)
+    sines = jnp.sin(phase + shifts)
+    scale = jnp.asarray(OBSERVATION_SCALE, dtype)
+    per_point = jnp.concatenate([(x - center) * scale, v * scale], axis=1)
+    goal_offset = jnp.asarray(GOAL, dtype) - center
+    return jnp.concatenate([sines, per_point.reshape(-1), goal_offset])
+
+
+def policy(params: dict[str, jax.Array], inputs: jax.Array) -> jax.Array:
+    """Two tanh layers: the activation of every spring, in [-1, 1]."""
+    hidden = jnp.tanh(params["w1"] @ inputs + params["b1"])
+    return jnp.tanh(params["w2"] @ hidden + params["b2"])
+
+
+def _contact(old_x: jax.Array, old_v: jax.Array, toi: bool) -> tuple[jax.Array, jax.Array]:
+    """Advance positions by one step under the chosen ground contact rule; return (x, v)."""
+    dtype = old_x.dtype
+    dt = jnp.asarray(DT, dtype)
+    ground = jnp.asarray(GROUND_HEIGHT, dtype)
+    zero = jnp.zeros_like(old_v)
+    if not toi:
+        hit = (old_x[:, 1] < ground) & (old_v[:, 1] < 0)
+        new_v = jnp.where(hit[:, None], zero, old_v)
+        return old_x + dt * new_v, new_v
+    predicted_y = old_x[:, 1] + dt * old_v[:, 1]
+    hit = (predicted_y < ground) & (old_v[:, 1] < -TOI_SPEED_EPSILON)
+    # Divide by a safe value where no impact happens: jnp.where differentiates both branches, and a zero
+    # speed would turn the untaken branch's gradient into NaN.
+    safe_vy = jnp.where(hit, old_v[:, 1], -1.0)
+    time_of_impact = jnp.where(hit, -(old_x[:, 1] - ground) / safe_vy, 0.0)
+    new_v = jnp.where(hit[:, None], zero, old_v)
+    new_x = old_x + time_of_impact[:, None] * old_v + (dt - time_of_impact)[:, None] * new_v
+    return new_x, new_v
+
+
+def _step_fn(robot: Robot, params: dict[str, jax.Array], toi: bool):
+    dtype = params["w1"].dtype
+    anchor_a, anchor_b = robot.anchors
+    # Spring-to-point incidence: row s holds +1 at its anchor a and -1 at b. A matrix product gathers the
+    # spring vectors and scatters the impulses; XLA runs it faster on a CPU than a gather and a scatter-add.
+    incidence = np.zeros((robot.n_springs, robot.n_points))
+    incidence[np.arange(robot.n_springs), anchor_a] += 1.0
+    incidence[np.arange(robot.n_springs), anchor_b] -= 1.0
+    incidence = jnp.asarray(incidence, dtype)
+    rest_length = jnp.asarray(robot.rest_length, dtype)
+    stiffness = jnp.asarray(robot.stiffness, dtype)
+    actuation = jnp.asarray(robot.actuation, dtype)
+    dt = jnp.asarray(DT, dtype)
+    drag = jnp.asarray(math.exp(-DT * DAMPING), dtype)
+    gravity_dv = jnp.asarray([0.0, DT * GRAVITY], dtype)
+
+    def step(state, t):
+        x, v = state
+        act = policy(params, controller_inputs(robot, t, x, v))
+        spring_vec = incidence @ x
+        length = jnp.sqrt(jnp.sum(spring_vec**2, axis=1)) + LENGTH_EPSILON
+        target_length = rest_length * (1.0 + actuation * act)
+        impulse = (dt * (length - target_length) * stiffness / length)[:, None] * spring_vec
+        old_v = drag * v + gravity_dv - incidence.T @ impulse
+        new_x, new_v = _contact(x, old_v, toi)
+        return (new_x, new_v), (new_x, new_v, act)
+
+    return step
+
+
+@functools.partial(jax.jit, static_argnames=("robot", "toi", "steps"))
+def _simulate(robot: Robot, params: dict[str, jax.Array], toi: bool, steps: int) -> Rollout:
+    dtype = params["w1"].dtype
+    x0 = jnp.asarray(robot.points, dtype)
+    v0 = jnp.zeros_like(x0)
+    step = _step_fn(robot, params, toi)
+    _, (xs, vs, acts) = jax.lax.scan(step, (x0, v0), jnp.arange(steps - 1))
+    x = jnp.concatenate([x0[None], xs])
+    v = jnp.concatenate([v0[None], vs])
+    act = jnp.concatenate([acts, jnp.zeros((1, robot.n_springs), dtype)])
+    return Rollout(x=x, v=v, act=act, loss=-x[-1, HEAD_ID, 0])
+
+
+def simulate(robot: str | Robot, params: dict, *, toi: bool, steps: int = DEFAULT_STEPS) -> Rollout:
+    """Simulate ``steps`` states (row 0 the initial one) of ``robot`` driven by ``params``.
+
+    ``params`` is DiffTaichi's layout: ``w1`` (32, n_inputs), ``b1`` (32,), ``w2`` (n_springs, 32),
+    ``b2`` (n_springs,). Differentiable in ``params``, and usable under ``jax.jit`` and ``jax.vmap``.
+    NaN parameters give a NaN loss rather than an error.
+    """
+    robot = get_robot(robot)
+    if not isinstance(steps, (int, np.integer)) or steps < 2:
+        raise ValueError(f"steps must be an integer >= 2, got {steps!r}")
+    validate_params(robot, params)
+    params = {key: jnp.asarray(params[key]) for key in robot.param_shapes}
+    dtype = jnp.result_type(*params.values())
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.zeros(()).dtype
+    params = {key: value.astype(dtype) for key, value in params.items()}
+    return _simulate(robot, params, bool(toi), int(steps))

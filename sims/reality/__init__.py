@@ -1,0 +1,1 @@
+"""pymunk models of the real systems: not differentiable, with the effects the simulators leave out."""
