@@ -10,113 +10,32 @@ moves until it reaches the ground within the step, then stops), which is what ma
 from __future__ import annotations
 
 import functools
-import json
 import math
-from dataclasses import dataclass
-from importlib import resources
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-DT = 0.004
-DEFAULT_STEPS = 682
-GRAVITY = -4.8
-GROUND_HEIGHT = 0.1
-DAMPING = 15.0
-SPRING_OMEGA = 10
-N_SINE_WAVES = 10
-N_HIDDEN = 32
-GOAL = (0.9, 0.2)
-HEAD_ID = 0
-# Below this downward speed a point is treated as resting, as in DiffTaichi's TOI rule.
-TOI_SPEED_EPSILON = 1e-4
-# Added to a spring's length so that a collapsed spring has a finite direction.
-LENGTH_EPSILON = 1e-4
-OBSERVATION_SCALE = 0.05
+from sims.robots import (
+    DAMPING,
+    DEFAULT_STEPS,
+    DT,
+    GRAVITY,
+    GROUND_HEIGHT,
+    HEAD_ID,
+    LENGTH_EPSILON,
+    N_HIDDEN,
+    ROBOT_NAMES,
+    TOI_SPEED_EPSILON,
+    Robot,
+    controller_inputs,
+    get_robot,
+    policy,
+    validate_params,
+)
 
-
-@dataclass(frozen=True)
-class Robot:
-    """A mass-spring robot: unit point masses at rest and springs between them.
-
-    Stored as tuples so that a robot is hashable and can be a static argument of ``jax.jit``.
-    """
-
-    name: str
-    points: tuple[tuple[float, float], ...]
-    springs: tuple[tuple[int, int, float, float, float], ...]
-
-    @property
-    def n_points(self) -> int:
-        return len(self.points)
-
-    @property
-    def n_springs(self) -> int:
-        return len(self.springs)
-
-    @property
-    def n_inputs(self) -> int:
-        return N_SINE_WAVES + 4 * self.n_points + 2
-
-    @property
-    def anchors(self) -> tuple[np.ndarray, np.ndarray]:
-        springs = np.asarray(self.springs)
-        return springs[:, 0].astype(np.int32), springs[:, 1].astype(np.int32)
-
-    @property
-    def rest_length(self) -> np.ndarray:
-        return np.asarray(self.springs)[:, 2]
-
-    @property
-    def stiffness(self) -> np.ndarray:
-        return np.asarray(self.springs)[:, 3]
-
-    @property
-    def actuation(self) -> np.ndarray:
-        """Relative length change per unit of activation; 0 marks a passive spring."""
-        return np.asarray(self.springs)[:, 4]
-
-    @property
-    def param_shapes(self) -> dict[str, tuple[int, ...]]:
-        return {
-            "w1": (N_HIDDEN, self.n_inputs),
-            "b1": (N_HIDDEN,),
-            "w2": (self.n_springs, N_HIDDEN),
-            "b2": (self.n_springs,),
-        }
-
-
-@functools.cache
-def _robot_table() -> dict[str, Robot]:
-    text = resources.files("sims").joinpath("data/robots.json").read_text()
-    table = json.loads(text)
-    return {
-        name: Robot(
-            name=name,
-            points=tuple((float(x), float(y)) for x, y in entry["points"]),
-            springs=tuple(
-                (int(a), int(b), float(rest), float(stiff), float(act))
-                for a, b, rest, stiff, act in entry["springs"]
-            ),
-        )
-        for name, entry in sorted(table.items())
-        if not name.startswith("_")  # "_columns" documents the file's layout
-    }
-
-
-ROBOT_NAMES: tuple[str, ...] = ("robotA", "robotB", "robotC", "robotD")
-
-
-def get_robot(robot: str | Robot) -> Robot:
-    """Return the robot of that name (``"robotA"`` .. ``"robotD"``), or the robot object itself."""
-    if isinstance(robot, Robot):
-        return robot
-    table = _robot_table()
-    if robot not in table:
-        raise ValueError(f"unknown robot {robot!r}; valid names: {', '.join(table)}")
-    return table[robot]
+__all__ = ["DEFAULT_STEPS", "ROBOT_NAMES", "Robot", "Rollout", "get_robot", "init_params", "simulate"]
 
 
 class Rollout(NamedTuple):
@@ -145,41 +64,6 @@ def init_params(robot: str | Robot, key: jax.Array) -> dict[str, jax.Array]:
         "w2": jax.random.normal(key_w2, (robot.n_springs, N_HIDDEN), dtype) * w2_scale,
         "b2": jnp.zeros((robot.n_springs,), dtype),
     }
-
-
-def validate_params(robot: Robot, params: dict) -> None:
-    """Raise ``ValueError`` naming the key and the shapes when ``params`` does not fit ``robot``."""
-    if not hasattr(params, "keys"):
-        raise ValueError(f"params must be a dict with keys w1, b1, w2, b2, got {type(params).__name__}")
-    for key, shape in robot.param_shapes.items():
-        if key not in params:
-            raise ValueError(f"params is missing {key!r} (expected shape {shape} for {robot.name})")
-        given = tuple(np.shape(params[key]))
-        if given != shape:
-            raise ValueError(f"params[{key!r}] has shape {given}, expected {shape} for {robot.name}")
-    extra = set(params.keys()) - set(robot.param_shapes)
-    if extra:
-        raise ValueError(f"params has unexpected keys {sorted(extra)}; expected w1, b1, w2, b2")
-
-
-def controller_inputs(robot: Robot, t: jax.Array, x: jax.Array, v: jax.Array) -> jax.Array:
-    """The policy's observation at state ``t``: 10 phase-shifted sines of time, each point's offset from
-    the centroid and its velocity (scaled by 0.05), and the goal's offset from the centroid."""
-    dtype = x.dtype
-    center = jnp.sum(x, axis=0) * jnp.asarray(1.0 / robot.n_points, dtype)
-    phase = (SPRING_OMEGA * t).astype(dtype) * jnp.asarray(DT, dtype)
-    shifts = jnp.asarray([2 * math.pi / N_SINE_WAVES * j for j in range(N_SINE_WAVES)], dtype)
-    sines = jnp.sin(phase + shifts)
-    scale = jnp.asarray(OBSERVATION_SCALE, dtype)
-    per_point = jnp.concatenate([(x - center) * scale, v * scale], axis=1)
-    goal_offset = jnp.asarray(GOAL, dtype) - center
-    return jnp.concatenate([sines, per_point.reshape(-1), goal_offset])
-
-
-def policy(params: dict[str, jax.Array], inputs: jax.Array) -> jax.Array:
-    """Two tanh layers: the activation of every spring, in [-1, 1]."""
-    hidden = jnp.tanh(params["w1"] @ inputs + params["b1"])
-    return jnp.tanh(params["w2"] @ hidden + params["b2"])
 
 
 def _contact(old_x: jax.Array, old_v: jax.Array, toi: bool) -> tuple[jax.Array, jax.Array]:
@@ -221,7 +105,7 @@ def _step_fn(robot: Robot, params: dict[str, jax.Array], toi: bool):
 
     def step(state, t):
         x, v = state
-        act = policy(params, controller_inputs(robot, t, x, v))
+        act = policy(params, controller_inputs(robot, t, x, v, xp=jnp), xp=jnp)
         spring_vec = incidence @ x
         length = jnp.sqrt(jnp.sum(spring_vec**2, axis=1)) + LENGTH_EPSILON
         target_length = rest_length * (1.0 + actuation * act)
