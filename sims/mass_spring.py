@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sims.population import DEFAULT_CHUNK, map_population
 from sims.robots import (
     DAMPING,
     DEFAULT_STEPS,
@@ -35,7 +36,16 @@ from sims.robots import (
     validate_params,
 )
 
-__all__ = ["DEFAULT_STEPS", "ROBOT_NAMES", "Robot", "Rollout", "get_robot", "init_params", "simulate"]
+__all__ = [
+    "DEFAULT_STEPS",
+    "ROBOT_NAMES",
+    "Robot",
+    "Rollout",
+    "get_robot",
+    "init_params",
+    "population_loss",
+    "simulate",
+]
 
 
 class Rollout(NamedTuple):
@@ -87,15 +97,31 @@ def _contact(old_x: jax.Array, old_v: jax.Array, toi: bool) -> tuple[jax.Array, 
     return new_x, new_v
 
 
-def _step_fn(robot: Robot, params: dict[str, jax.Array], toi: bool):
-    dtype = params["w1"].dtype
+def _spring_ops(robot: Robot, dtype, by_incidence: bool):
+    """Return (spring vectors from positions, per-point velocity change from spring impulses).
+
+    Two equivalent forms, each faster where it is used (robotB on this 2-core CPU): indexing (a gather
+    and a scatter-add) for one rollout and its gradient, 0.8 ms and 3.0 ms against 2.4 ms and 5.6 ms; a
+    +1/-1 incidence matrix (two small matrix products) for vmapped populations, 3,700 rollouts/s
+    against 2,500 at P = 256 in chunks of 64.
+    """
     anchor_a, anchor_b = robot.anchors
-    # Spring-to-point incidence: row s holds +1 at its anchor a and -1 at b. A matrix product gathers the
-    # spring vectors and scatters the impulses; XLA runs it faster on a CPU than a gather and a scatter-add.
-    incidence = np.zeros((robot.n_springs, robot.n_points))
-    incidence[np.arange(robot.n_springs), anchor_a] += 1.0
-    incidence[np.arange(robot.n_springs), anchor_b] -= 1.0
-    incidence = jnp.asarray(incidence, dtype)
+    if by_incidence:
+        incidence = np.zeros((robot.n_springs, robot.n_points))
+        incidence[np.arange(robot.n_springs), anchor_a] += 1.0
+        incidence[np.arange(robot.n_springs), anchor_b] -= 1.0
+        incidence = jnp.asarray(incidence, dtype)
+        return (lambda x: incidence @ x), (lambda impulse: incidence.T @ impulse)
+
+    def scatter(impulse):
+        return jnp.zeros((robot.n_points, 2), dtype).at[anchor_a].add(impulse).at[anchor_b].add(-impulse)
+
+    return (lambda x: x[anchor_a] - x[anchor_b]), scatter
+
+
+def _step_fn(robot: Robot, params: dict[str, jax.Array], toi: bool, by_incidence: bool):
+    dtype = params["w1"].dtype
+    spring_vectors, impulse_sum = _spring_ops(robot, dtype, by_incidence)
     rest_length = jnp.asarray(robot.rest_length, dtype)
     stiffness = jnp.asarray(robot.stiffness, dtype)
     actuation = jnp.asarray(robot.actuation, dtype)
@@ -106,28 +132,48 @@ def _step_fn(robot: Robot, params: dict[str, jax.Array], toi: bool):
     def step(state, t):
         x, v = state
         act = policy(params, controller_inputs(robot, t, x, v, xp=jnp), xp=jnp)
-        spring_vec = incidence @ x
+        spring_vec = spring_vectors(x)
         length = jnp.sqrt(jnp.sum(spring_vec**2, axis=1)) + LENGTH_EPSILON
         target_length = rest_length * (1.0 + actuation * act)
         impulse = (dt * (length - target_length) * stiffness / length)[:, None] * spring_vec
-        old_v = drag * v + gravity_dv - incidence.T @ impulse
+        old_v = drag * v + gravity_dv - impulse_sum(impulse)
         new_x, new_v = _contact(x, old_v, toi)
         return (new_x, new_v), (new_x, new_v, act)
 
     return step
 
 
+def _initial_state(robot: Robot, dtype) -> tuple[jax.Array, jax.Array]:
+    x0 = jnp.asarray(robot.points, dtype)
+    return x0, jnp.zeros_like(x0)
+
+
 @functools.partial(jax.jit, static_argnames=("robot", "toi", "steps"))
 def _simulate(robot: Robot, params: dict[str, jax.Array], toi: bool, steps: int) -> Rollout:
     dtype = params["w1"].dtype
-    x0 = jnp.asarray(robot.points, dtype)
-    v0 = jnp.zeros_like(x0)
-    step = _step_fn(robot, params, toi)
+    x0, v0 = _initial_state(robot, dtype)
+    step = _step_fn(robot, params, toi, by_incidence=False)
     _, (xs, vs, acts) = jax.lax.scan(step, (x0, v0), jnp.arange(steps - 1))
     x = jnp.concatenate([x0[None], xs])
     v = jnp.concatenate([v0[None], vs])
     act = jnp.concatenate([acts, jnp.zeros((1, robot.n_springs), dtype)])
     return Rollout(x=x, v=v, act=act, loss=-x[-1, HEAD_ID, 0])
+
+
+@functools.cache
+def _member_loss(robot: Robot, toi: bool, steps: int):
+    """The loss of one population member; cached so that its compiled population form is reused."""
+
+    def loss(params: dict[str, jax.Array]) -> jax.Array:
+        step = _step_fn(robot, params, toi, by_incidence=True)
+        (x_final, _), _ = jax.lax.scan(
+            lambda state, t: (step(state, t)[0], None),
+            _initial_state(robot, params["w1"].dtype),
+            jnp.arange(steps - 1),
+        )
+        return -x_final[HEAD_ID, 0]
+
+    return loss
 
 
 def simulate(robot: str | Robot, params: dict, *, toi: bool, steps: int = DEFAULT_STEPS) -> Rollout:
@@ -138,12 +184,36 @@ def simulate(robot: str | Robot, params: dict, *, toi: bool, steps: int = DEFAUL
     NaN parameters give a NaN loss rather than an error.
     """
     robot = get_robot(robot)
+    _check_steps(steps)
+    validate_params(robot, params)
+    return _simulate(robot, _as_float(robot, params), bool(toi), int(steps))
+
+
+def _check_steps(steps: int) -> None:
     if not isinstance(steps, (int, np.integer)) or steps < 2:
         raise ValueError(f"steps must be an integer >= 2, got {steps!r}")
-    validate_params(robot, params)
-    params = {key: jnp.asarray(params[key]) for key in robot.param_shapes}
-    dtype = jnp.result_type(*params.values())
+
+
+def _as_float(robot: Robot, params: dict) -> dict[str, jax.Array]:
+    """The policy arrays in one floating dtype (integers promote to JAX's default float)."""
+    arrays = {key: jnp.asarray(params[key]) for key in robot.param_shapes}
+    dtype = jnp.result_type(*arrays.values())
     if not jnp.issubdtype(dtype, jnp.floating):
         dtype = jnp.zeros(()).dtype
-    params = {key: value.astype(dtype) for key, value in params.items()}
-    return _simulate(robot, params, bool(toi), int(steps))
+    return {key: value.astype(dtype) for key, value in arrays.items()}
+
+
+def population_loss(
+    robot: str | Robot, params: dict, *, toi: bool, steps: int = DEFAULT_STEPS, chunk: int = DEFAULT_CHUNK
+) -> jax.Array:
+    """The loss of every member of a population: ``params`` holds the same keys as for ``simulate`` with a
+    leading population axis. Equal to ``vmap(simulate)(...).loss`` up to float rounding, and faster: the
+    population is chunked and spread over all JAX devices (see ``sims.population``)."""
+    robot = get_robot(robot)
+    _check_steps(steps)
+    for key, shape in robot.param_shapes.items():
+        if key not in params or np.ndim(params[key]) != len(shape) + 1:
+            given = np.shape(params[key]) if key in params else "missing"
+            raise ValueError(f"params[{key!r}] must have shape (population, *{shape}), got {given}")
+    validate_params(robot, {key: params[key][0] for key in robot.param_shapes})
+    return map_population(_member_loss(robot, bool(toi), int(steps)), _as_float(robot, params), chunk=chunk)
