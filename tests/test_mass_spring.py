@@ -91,7 +91,7 @@ def test_robot_table_matches_difftaichi_configs():
             actuated,
         )
         assert robot.n_inputs == 10 + 4 * points + 2
-    assert ROBOT_NAMES == tuple(expected)
+    assert tuple(expected) == ROBOT_NAMES
     shipped = json.loads(resources.files("sims").joinpath("data/robots.json").read_text())
     assert set(ROBOT_NAMES) <= set(shipped)
 
