@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sims.population import DEFAULT_CHUNK, map_population
+from sims.population import DEFAULT_CHUNK, as_float_params, check_population_shapes, map_population
 from sims.robots import (
     DAMPING,
     DEFAULT_STEPS,
@@ -186,21 +186,12 @@ def simulate(robot: str | Robot, params: dict, *, toi: bool, steps: int = DEFAUL
     robot = get_robot(robot)
     _check_steps(steps)
     validate_params(robot, params)
-    return _simulate(robot, _as_float(robot, params), bool(toi), int(steps))
+    return _simulate(robot, as_float_params(params, robot.param_shapes), bool(toi), int(steps))
 
 
 def _check_steps(steps: int) -> None:
     if not isinstance(steps, (int, np.integer)) or steps < 2:
         raise ValueError(f"steps must be an integer >= 2, got {steps!r}")
-
-
-def _as_float(robot: Robot, params: dict) -> dict[str, jax.Array]:
-    """The policy arrays in one floating dtype (integers promote to JAX's default float)."""
-    arrays = {key: jnp.asarray(params[key]) for key in robot.param_shapes}
-    dtype = jnp.result_type(*arrays.values())
-    if not jnp.issubdtype(dtype, jnp.floating):
-        dtype = jnp.zeros(()).dtype
-    return {key: value.astype(dtype) for key, value in arrays.items()}
 
 
 def population_loss(
@@ -211,9 +202,6 @@ def population_loss(
     population is chunked and spread over all JAX devices (see ``sims.population``)."""
     robot = get_robot(robot)
     _check_steps(steps)
-    for key, shape in robot.param_shapes.items():
-        if key not in params or np.ndim(params[key]) != len(shape) + 1:
-            given = np.shape(params[key]) if key in params else "missing"
-            raise ValueError(f"params[{key!r}] must have shape (population, *{shape}), got {given}")
-    validate_params(robot, {key: params[key][0] for key in robot.param_shapes})
-    return map_population(_member_loss(robot, bool(toi), int(steps)), _as_float(robot, params), chunk=chunk)
+    check_population_shapes(params, robot.param_shapes)
+    member = _member_loss(robot, bool(toi), int(steps))
+    return map_population(member, as_float_params(params, robot.param_shapes), chunk=chunk)

@@ -10,7 +10,7 @@ split across them with ``shard_map``.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -70,3 +70,24 @@ def map_population(member_fn: Callable, batch, *, chunk: int = DEFAULT_CHUNK, de
     padded = _pad_to_multiple(batch, width * len(devices))
     out = _compiled(member_fn, width, devices)(padded)
     return jax.tree.map(lambda a: a[:size], out)
+
+
+def as_float_params(params: Mapping, shapes: Mapping[str, tuple[int, ...]]) -> dict[str, jax.Array]:
+    """The policy arrays named in ``shapes`` in one floating dtype (integers promote to JAX's float)."""
+    arrays = {key: jnp.asarray(params[key]) for key in shapes}
+    dtype = jnp.result_type(*arrays.values())
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.zeros(()).dtype
+    return {key: value.astype(dtype) for key, value in arrays.items()}
+
+
+def check_population_shapes(params: Mapping, shapes: Mapping[str, tuple[int, ...]]) -> None:
+    """Raise ``ValueError`` unless every array of ``params`` is ``(population, *shape)``, one population."""
+    sizes = set()
+    for key, shape in shapes.items():
+        given = np.shape(params[key]) if key in params else "missing"
+        if key not in params or tuple(given[1:]) != tuple(shape):
+            raise ValueError(f"params[{key!r}] must have shape (population, *{shape}), got {given}")
+        sizes.add(given[0])
+    if len(sizes) != 1:
+        raise ValueError(f"params arrays disagree on the population size: {sorted(sizes)}")
