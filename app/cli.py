@@ -68,6 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(entry, Command):
             break
         table = entry
+    # tyro reports a config's own validation errors (ValueError in __post_init__) and exits with 2.
     config = tyro.cli(_load(entry.config), args=args, prog=prefix, description=entry.summary)
     return int(_load(entry.run)(config) or 0)
 

@@ -33,6 +33,13 @@ class SimsBenchmark:
     json_out: Path | None = None
     """Also write the rows as JSON to this file."""
 
+    def __post_init__(self) -> None:
+        for name in ("repeats", "host_devices", "reality_episodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if not self.populations or min(self.populations) < 1:
+            raise ValueError(f"--populations must be sizes >= 1, got {self.populations}")
+
 
 @dataclass
 class Row:

@@ -18,6 +18,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 DEFAULT_CHUNK = 64
+MIN_CHUNKS_PER_DEVICE = 2
 _AXIS = "population"
 
 
@@ -66,6 +67,10 @@ def map_population(member_fn: Callable, batch, *, chunk: int = DEFAULT_CHUNK, de
         raise ValueError(f"chunk must be >= 1, got {chunk}")
     devices = tuple(jax.devices() if devices is None else devices)
     size = jax.tree.leaves(batch)[0].shape[0]
+    # Splitting pays only when every device gets several chunks: on two host devices of this 2-core
+    # machine, robotB at P = 64 ran 3,300 rollouts/s on one device against 2,700 on two, at P = 256
+    # 2,800 against 4,000.
+    devices = devices[: max(1, min(len(devices), size // (MIN_CHUNKS_PER_DEVICE * chunk)))]
     width = min(chunk, -(-size // len(devices)))
     padded = _pad_to_multiple(batch, width * len(devices))
     out = _compiled(member_fn, width, devices)(padded)

@@ -251,6 +251,7 @@ class RealityPendulum:
             gap, model=model, rig=rig, steps=steps, smooth=smooth, substeps=substeps
         )
         self.episodes_run = 0
+        self.n_params = N_PARAMS
         self._pool = EpisodePool(workers, min_parallel_batch)
 
     def evaluate(self, thetas: np.ndarray) -> np.ndarray:

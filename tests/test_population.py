@@ -1,0 +1,35 @@
+"""The population path across several JAX devices, in a subprocess that starts JAX with two host devices."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent(
+    """
+    import jax, numpy as np
+    from sims import mass_spring, pendulum
+    assert len(jax.devices()) == 2, jax.devices()
+    keys = jax.random.split(jax.random.key(0), 43)
+    robots = jax.vmap(lambda k: mass_spring.init_params("robotB", k))(keys)
+    sharded = mass_spring.population_loss("robotB", robots, toi=True, steps=120, chunk=8)
+    plain = jax.vmap(lambda p: mass_spring.simulate("robotB", p, toi=True, steps=120).loss)(robots)
+    np.testing.assert_allclose(np.asarray(sharded), np.asarray(plain), atol=1e-5)
+    swings = jax.vmap(pendulum.init_params)(keys)
+    sharded = pendulum.population_cost(swings, steps=100, chunk=8)
+    plain = jax.vmap(lambda p: pendulum.simulate(p, steps=100).cost)(swings)
+    np.testing.assert_allclose(np.asarray(sharded), np.asarray(plain), rtol=1e-5)
+    print("ok", sharded.shape)
+    """
+)
+
+
+def test_population_split_over_two_host_devices_equals_plain_vmap():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    result = subprocess.run(
+        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=240
+    )
+    assert result.returncode == 0, result.stderr
+    assert "ok (43,)" in result.stdout
