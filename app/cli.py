@@ -28,6 +28,11 @@ COMMANDS: dict[str, dict[str, Command] | Command] = {
             config="benchmarks.sims:SimsBenchmark",
             run="benchmarks.sims:run",
         ),
+        "quadratic": Command(
+            "Guided-ES against plain ES and surrogate SGD on the perturbed quadratic (f - f* per method)",
+            config="benchmarks.quadratic:QuadraticBenchmark",
+            run="benchmarks.quadratic:run",
+        ),
     },
 }
 
@@ -38,15 +43,16 @@ def _load(reference: str):
 
 
 def _usage(prefix: str, table: dict[str, dict[str, Command] | Command]) -> str:
-    lines = [f"usage: {prefix} COMMAND [FLAGS]", "", "commands:"]
+    entries = []
     for name, entry in table.items():
         if isinstance(entry, Command):
-            lines.append(f"  {name:<12} {entry.summary}")
+            entries.append((name, entry.summary))
         else:
-            for sub, command in entry.items():
-                lines.append(f"  {name} {sub:<{max(1, 11 - len(name))}} {command.summary}")
-    lines.append("")
-    lines.append(f"'{prefix} COMMAND --help' describes a command's flags.")
+            entries += [(f"{name} {sub}", command.summary) for sub, command in entry.items()]
+    width = max(len(label) for label, _ in entries)
+    lines = [f"usage: {prefix} COMMAND [FLAGS]", "", "commands:"]
+    lines += [f"  {label:<{width}}  {summary}" for label, summary in entries]
+    lines += ["", f"'{prefix} COMMAND --help' describes a command's flags."]
     return "\n".join(lines)
 
 

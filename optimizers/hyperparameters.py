@@ -1,0 +1,150 @@
+"""Hyperparameters of every strategy and surrogate builder, validated in one place.
+
+Each dataclass is frozen: a live configuration replaces it between iterations (``strategy.with_hyper``)
+instead of mutating it. ``__post_init__`` raises ``ValueError`` with one line naming the field, the bad
+value and the valid range, so that the CLI and the dashboard can show the message as it is.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+
+OPTIMIZER_NAMES: tuple[str, ...] = ("sgd", "adam", "rmsprop", "adagrad", "fromage")
+SURROGATE_KINDS: tuple[str, ...] = ("gradient", "shooting")
+
+
+def require_positive(name: str, value: float) -> None:
+    """``value`` must be a finite number > 0 (NaN fails every comparison, so it is rejected too)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (0 < value < math.inf):
+        raise ValueError(f"{name} = {value!r} is invalid: must be a finite number > 0")
+
+
+def require_unit_interval(name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (0 <= value <= 1):
+        raise ValueError(f"{name} = {value!r} is invalid: must be a number in [0, 1]")
+
+
+def require_count(name: str, value: int, minimum: int = 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{name} = {value!r} is invalid: must be an integer >= {minimum}")
+
+
+def require_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} = {value!r} is invalid: must be one of {', '.join(choices)}")
+
+
+def require_optimizer(name: str, value: str) -> None:
+    require_choice(name, value, OPTIMIZER_NAMES)
+
+
+@dataclass(frozen=True)
+class GuidedESHyper:
+    """Guided-ES (Algorithm 1 of the paper).
+
+    ``sigma`` is the *total* scale of a perturbation: E‖ε‖² = σ² tr Σ = σ², whatever n, α and k'.
+    """
+
+    sigma: float = 0.1
+    """Perturbation scale σ: ε ~ N(0, σ²Σ) with tr Σ = 1, so σ is the typical norm of ε."""
+    alpha: float = 0.5
+    """α in [0, 1]: weight of the full space; 1 − α goes to the guiding subspace (α = 1 is plain ES)."""
+    beta: float = 2.0
+    """β: scale of the gradient estimate."""
+    pairs: int = 1
+    """P antithetic pairs per iteration (2P evaluations)."""
+    subspace_dim: int = 1
+    """k: how many recent surrogates span the guiding subspace."""
+    optimizer: str = "fromage"
+    """optax optimiser applied to the estimate: one of OPTIMIZER_NAMES."""
+    lr: float = 0.01
+    """Learning rate of that optimiser."""
+
+    def __post_init__(self) -> None:
+        require_positive("sigma", self.sigma)
+        require_unit_interval("alpha", self.alpha)
+        require_positive("beta", self.beta)
+        require_count("pairs", self.pairs)
+        require_count("subspace_dim (k)", self.subspace_dim)
+        require_optimizer("optimizer", self.optimizer)
+        require_positive("lr", self.lr)
+
+
+@dataclass(frozen=True)
+class VanillaESHyper:
+    """Vanilla-ES (Salimans et al. 2017), the paper's baseline.
+
+    ``sigma`` is *per coordinate*: ε = σ·z with z ~ N(0, I), so E‖ε‖² = nσ², unlike Guided-ES.
+    """
+
+    sigma: float = 0.02
+    """Per-coordinate standard deviation of ε."""
+    pairs: int = 1
+    """P antithetic pairs per iteration (2P evaluations)."""
+    optimizer: str = "fromage"
+    """optax optimiser applied to the estimate: one of OPTIMIZER_NAMES."""
+    lr: float = 0.01
+    """Learning rate of that optimiser."""
+
+    def __post_init__(self) -> None:
+        require_positive("sigma", self.sigma)
+        require_count("pairs", self.pairs)
+        require_optimizer("optimizer", self.optimizer)
+        require_positive("lr", self.lr)
+
+
+@dataclass(frozen=True)
+class CMAESHyper:
+    """CMA-ES through pycma."""
+
+    sigma: float = 0.1
+    """Step size σ0 at the start; a later change sets pycma's current step size to the new value."""
+    pairs: int = 1
+    """Population λ = 2P, the same evaluation budget per iteration as the antithetic methods."""
+    lr: float = 1.0
+    """Learning rate of the mean, pycma's ``CMA_cmean`` (1 is pycma's default)."""
+    diagonal: bool = False
+    """Diagonal covariance (pycma ``CMA_diagonal=True``) instead of a full one."""
+
+    def __post_init__(self) -> None:
+        require_positive("sigma", self.sigma)
+        require_count("pairs", self.pairs)
+        require_positive("lr", self.lr)
+        if not isinstance(self.diagonal, bool):
+            raise ValueError(f"diagonal = {self.diagonal!r} is invalid: must be True or False")
+
+
+@dataclass(frozen=True)
+class GradientDescentHyper:
+    """First-order descent on the surrogate alone (the simulation-only baseline)."""
+
+    optimizer: str = "fromage"
+    """optax optimiser applied to the surrogate: one of OPTIMIZER_NAMES."""
+    lr: float = 0.01
+    """Learning rate of that optimiser."""
+
+    def __post_init__(self) -> None:
+        require_optimizer("optimizer", self.optimizer)
+        require_positive("lr", self.lr)
+
+
+@dataclass(frozen=True)
+class SurrogateHyper:
+    """How the surrogate is built from the differentiable simulator's cost ``f_drs``."""
+
+    kind: str = "gradient"
+    """``gradient``: ∇f_drs(θ) (1 rollout); ``shooting``: θ_sim − θ after ``sim_steps`` steps."""
+    sim_steps: int = 10
+    """T_sim: optimiser steps inside the simulator for ``shooting``."""
+    sim_lr: float = 0.01
+    """Learning rate of the simulator's own optimiser for ``shooting``."""
+    sim_optimizer: str = "fromage"
+    """The simulator's own optimiser for ``shooting``: one of OPTIMIZER_NAMES."""
+
+    def __post_init__(self) -> None:
+        require_choice("surrogate", self.kind, SURROGATE_KINDS)
+        require_count("sim_steps", self.sim_steps)
+        require_positive("sim_lr", self.sim_lr)
+        require_optimizer("sim_optimizer", self.sim_optimizer)
