@@ -22,6 +22,11 @@ class Command:
 
 
 COMMANDS: dict[str, dict[str, Command] | Command] = {
+    "train": Command(
+        "train a controller headless (Guided-ES, Vanilla-ES, CMA-ES or GD) and write a run directory",
+        config="app.train_cmd:TrainCommand",
+        run="app.train_cmd:run",
+    ),
     "bench": {
         "sims": Command(
             "time the simulators: forward, gradient, population rollouts/s, reality episodes/s",
@@ -74,8 +79,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(entry, Command):
             break
         table = entry
-    # tyro reports a config's own validation errors (ValueError in __post_init__) and exits with 2.
-    config = tyro.cli(_load(entry.config), args=args, prog=prefix, description=entry.summary)
+    from app.errors import ConfigError
+
+    try:
+        config = tyro.cli(_load(entry.config), args=args, prog=prefix, description=entry.summary)
+    except ConfigError as error:
+        print(f"{prefix}: {error}", file=sys.stderr)
+        return 2
     return int(_load(entry.run)(config) or 0)
 
 

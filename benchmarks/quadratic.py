@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from app.errors import ConfigError
 from benchmarks.timing import markdown_table
 from optimizers import GradientDescent, GuidedES, Strategy
 from optimizers.hyperparameters import require_count
@@ -48,8 +49,11 @@ class QuadraticBenchmark:
     """Print JSON instead of a table."""
 
     def __post_init__(self) -> None:
-        for name in ("n", "m", "iterations"):
-            require_count(name, getattr(self, name))
+        try:
+            for name in ("n", "m", "iterations"):
+                require_count(f"--{name}", getattr(self, name))
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
 
 
 @dataclass(frozen=True)

@@ -27,15 +27,17 @@ from __future__ import annotations
 import dataclasses
 import pickle
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cma
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from optimizers.base import Strategy, flat_parameters, typed_key
 from optimizers.hyperparameters import CMAESHyper
+
+if TYPE_CHECKING:
+    import cma
 
 
 class StandardNormal:
@@ -97,6 +99,9 @@ class CMAES(Strategy[CMAESHyper, CMAESState]):
             "verb_disp": 0,
             "verb_log": 0,
         }
+        # Imported here: pycma takes a second to import, which every other method's start-up would pay.
+        import cma
+
         return cma.CMAEvolutionStrategy(x0, sigma, options)
 
     def init(self, theta0: jax.Array, key: jax.Array) -> CMAESState:

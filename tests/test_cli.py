@@ -51,4 +51,4 @@ def test_a_bad_flag_value_exits_two():
 def test_an_out_of_range_value_names_the_flag_and_the_range():
     result = ges_drs("bench", "sims", "--repeats", "0")
     assert result.returncode == 2
-    assert "--repeats must be >= 1, got 0" in result.stderr
+    assert result.stderr == "ges-drs bench sims: --repeats must be >= 1, got 0\n"

@@ -1,0 +1,171 @@
+"""The training configuration: one typed dataclass, validated in one place, shared by the CLI
+(``ges-drs train`` flags are generated from it), the trainer, and the dashboard's live controls."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from app.errors import ConfigError
+from optimizers import (
+    CMAESHyper,
+    GradientDescentHyper,
+    GuidedESHyper,
+    SurrogateHyper,
+    VanillaESHyper,
+)
+from optimizers.hyperparameters import require_count, require_positive, require_unit_interval
+from sims.reality.pendulum import GAP_RANGE
+
+Env = Literal["pendulum", "mass-spring"]
+Algo = Literal["guided", "vanilla", "cma", "gd"]
+Backend = Literal["drs", "reality"]
+RobotName = Literal["robotA", "robotB", "robotC", "robotD"]
+OptimizerName = Literal["sgd", "adam", "rmsprop", "adagrad", "fromage"]
+SurrogateKind = Literal["gradient", "shooting"]
+
+ALGOS_WITH_SURROGATE = ("guided", "gd")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """What to train and how. Invalid values raise ``ValueError`` naming the flag, the value and the range.
+
+    σ follows each method's own convention: Guided-ES's σ is the total norm of a perturbation
+    (E‖ε‖² = σ²), Vanilla-ES's is per coordinate (E‖ε‖² = nσ²), CMA-ES's is pycma's initial step size.
+    """
+
+    env: Env = "pendulum"
+    """The robot: the paper's pendulum or a DiffTaichi mass-spring robot."""
+    robot: RobotName = "robotB"
+    """Which mass-spring robot (ignored for the pendulum)."""
+    algo: Algo = "guided"
+    """guided: Guided-ES with DRS surrogates; vanilla: Vanilla-ES; cma: CMA-ES; gd: descent on the DRS."""
+    backend: Backend | None = None
+    """Where candidates are evaluated: drs or reality (default: reality for the pendulum, the naive-contact
+    DRS for mass-spring, as in the paper)."""
+    toi: bool = False
+    """Mass-spring surrogates from the DRS with the time-of-impact contact fix (else the naive contact)."""
+    alpha: float = 0.5
+    """Guided-ES: weight of the full space in [0, 1]; 1 - alpha goes to the surrogate subspace."""
+    sigma: float = 0.1
+    """Perturbation scale (Guided-ES: total norm; Vanilla-ES: per coordinate; CMA-ES: initial step)."""
+    beta: float = 2.0
+    """Guided-ES: scale of the gradient estimate."""
+    lr: float = 0.01
+    """Learning rate of the optimiser (CMA-ES: the mean's step, pycma's CMA_cmean)."""
+    pairs: int = 10
+    """P antithetic pairs per iteration (2P episodes, plus one for the centroid)."""
+    k: int = 4
+    """Guided-ES: how many recent surrogates span the guiding subspace."""
+    optimizer: OptimizerName = "fromage"
+    """optax optimiser applied to the gradient estimate (Guided-ES, Vanilla-ES, GD)."""
+    surrogate: SurrogateKind = "gradient"
+    """gradient: the DRS gradient; shooting: theta_sim - theta after sim_steps DRS optimiser steps."""
+    sim_steps: int = 10
+    """T_sim: optimiser steps inside the DRS for the shooting surrogate."""
+    sim_lr: float = 0.01
+    """Learning rate of the DRS's own optimiser for the shooting surrogate."""
+    gap: float = 1.0
+    """Pendulum reality model: 0 = the DRS model exactly, 1 = the default rig, 2 = exaggerated."""
+    cma_diagonal: bool = False
+    """CMA-ES with a diagonal covariance (far cheaper for the pendulum's 4,801 parameters)."""
+    iterations: int = 100
+    """Iterations to run in total (on resume: the total to reach)."""
+    episodes_budget: int | None = None
+    """Stop once this many backend episodes have been spent (default: no limit)."""
+    seed: int = 0
+    """Seed of the initial policy, the strategy's randomness and the reality model's noise."""
+
+    def __post_init__(self) -> None:
+        try:
+            self._validate()
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+
+    def _validate(self) -> None:
+        require_unit_interval("--alpha", self.alpha)
+        for flag in ("sigma", "beta", "lr", "sim_lr"):
+            require_positive(f"--{flag.replace('_', '-')}", getattr(self, flag))
+        for flag in ("pairs", "k", "sim_steps"):
+            require_count(f"--{flag.replace('_', '-')}", getattr(self, flag))
+        require_count("--iterations", self.iterations, minimum=0)
+        if self.episodes_budget is not None:
+            require_count("--episodes-budget", self.episodes_budget)
+        low, high = GAP_RANGE
+        if isinstance(self.gap, bool) or not (low <= self.gap <= high) or math.isnan(self.gap):
+            raise ValueError(f"--gap = {self.gap!r} is invalid: must be a number in [{low}, {high}]")
+        require_count("--seed", self.seed, minimum=0)
+        _require_literal(self)
+
+    @property
+    def evaluation_backend(self) -> str:
+        if self.backend is not None:
+            return self.backend
+        return "reality" if self.env == "pendulum" else "drs"
+
+    @property
+    def uses_surrogate(self) -> bool:
+        return self.algo in ALGOS_WITH_SURROGATE
+
+    def strategy_hyper(self) -> Any:
+        """The hyperparameter dataclass of ``algo``, built from these settings."""
+        if self.algo == "guided":
+            return GuidedESHyper(
+                sigma=self.sigma,
+                alpha=self.alpha,
+                beta=self.beta,
+                pairs=self.pairs,
+                subspace_dim=self.k,
+                optimizer=self.optimizer,
+                lr=self.lr,
+            )
+        if self.algo == "vanilla":
+            return VanillaESHyper(sigma=self.sigma, pairs=self.pairs, optimizer=self.optimizer, lr=self.lr)
+        if self.algo == "cma":
+            return CMAESHyper(sigma=self.sigma, pairs=self.pairs, lr=self.lr, diagonal=self.cma_diagonal)
+        return GradientDescentHyper(optimizer=self.optimizer, lr=self.lr)
+
+    def surrogate_hyper(self) -> SurrogateHyper:
+        return SurrogateHyper(kind=self.surrogate, sim_steps=self.sim_steps, sim_lr=self.sim_lr)
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        """A validated copy with ``changes``; ``ConfigError`` (and nothing changed) when one is invalid."""
+        unknown = sorted(set(changes) - {field.name for field in dataclasses.fields(self)})
+        if unknown:
+            raise ConfigError(f"unknown settings {unknown}")
+        return dataclasses.replace(self, **changes)
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> TrainConfig:
+        values = json.loads(text)
+        known = {field.name for field in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"unknown settings {unknown} in the run's configuration")
+        return cls(**values)
+
+
+def _require_literal(config: TrainConfig) -> None:
+    """Names arrive from JSON files and GUI callbacks too, not only through tyro's typed flags."""
+    choices = {
+        "env": Env,
+        "robot": RobotName,
+        "algo": Algo,
+        "optimizer": OptimizerName,
+        "surrogate": SurrogateKind,
+    }
+    for name, literal in choices.items():
+        valid = literal.__args__
+        if getattr(config, name) not in valid:
+            raise ValueError(
+                f"--{name} = {getattr(config, name)!r} is invalid: must be one of {', '.join(valid)}"
+            )
+    if config.backend is not None and config.backend not in Backend.__args__:
+        raise ValueError(f"--backend = {config.backend!r} is invalid: must be one of drs, reality")

@@ -1,0 +1,10 @@
+"""Errors shown to users as one line; importing this module loads nothing heavy (JAX must not start
+before ``ges-drs bench sims`` has set its host device count)."""
+
+
+class ConfigError(Exception):
+    """An invalid setting; the message names the flag, the value and the valid range.
+
+    Deliberately not a ``ValueError``: tyro would catch that and print it truncated inside a box, where
+    ``ges-drs`` prints it as one line and exits with 2.
+    """

@@ -1,0 +1,130 @@
+"""What the trainer optimises: a policy as a flat vector, its DRS cost for surrogates, and the backends
+that evaluate candidates (one row of ``evaluate`` is one episode on that backend)."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from app.config import TrainConfig
+from sims import mass_spring, pendulum
+from sims.reality.mass_spring import RealityMassSpring
+from sims.reality.pendulum import RealityPendulum
+
+
+class Backend(Protocol):
+    """Evaluates flat policies: ``evaluate(thetas (B, n)) -> costs (B,)``, NaN where an episode failed."""
+
+    name: str
+
+    def evaluate(self, thetas: np.ndarray) -> np.ndarray: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass
+class DrsBackend:
+    """The differentiable simulator as the evaluation backend (deterministic, no episode state)."""
+
+    name: str
+    population_cost: Callable[[jax.Array], jax.Array]
+    episodes_run: int = 0
+
+    def evaluate(self, thetas: np.ndarray) -> np.ndarray:
+        costs = np.asarray(self.population_cost(jnp.asarray(thetas)), dtype=np.float64)
+        self.episodes_run += len(costs)
+        return costs
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+@dataclass
+class RealityBackend:
+    """A pymunk reality model; ``episodes_run`` is its noise counter, saved and restored on resume."""
+
+    name: str
+    model: RealityPendulum | RealityMassSpring
+
+    @property
+    def episodes_run(self) -> int:
+        return getattr(self.model, "episodes_run", 0)
+
+    @episodes_run.setter
+    def episodes_run(self, value: int) -> None:
+        if hasattr(self.model, "episodes_run"):
+            self.model.episodes_run = int(value)
+
+    def evaluate(self, thetas: np.ndarray) -> np.ndarray:
+        return np.asarray(self.model.evaluate(np.asarray(thetas, dtype=np.float64)), dtype=np.float64)
+
+    def close(self) -> None:
+        self.model.close()
+
+
+@dataclass(frozen=True)
+class Task:
+    """A policy search problem: ``theta0`` and the DRS cost ``drs_cost(theta, toi)`` of a flat vector."""
+
+    env: str
+    robot: str
+    param_shapes: dict[str, tuple[int, ...]]
+    theta0: jax.Array
+    unravel: Callable[[jax.Array], dict[str, jax.Array]]
+
+    @property
+    def label(self) -> str:
+        return "pendulum" if self.env == "pendulum" else f"mass-spring {self.robot}"
+
+    def drs_cost(self, toi: bool) -> Callable[[jax.Array], jax.Array]:
+        """The differentiable cost of a flat θ (toi selects the mass-spring contact rule)."""
+        return _drs_cost(self, bool(toi))
+
+    def backend(self, config: TrainConfig) -> Backend:
+        kind = config.evaluation_backend
+        if kind == "drs":
+            return DrsBackend(f"drs ({self.label})", _population_cost(self))
+        if self.env == "pendulum":
+            return RealityBackend("reality", RealityPendulum(gap=config.gap, seed=config.seed))
+        return RealityBackend("reality", RealityMassSpring(self.robot))
+
+    def __hash__(self) -> int:
+        return hash((self.env, self.robot))
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Task) and (self.env, self.robot) == (other.env, other.robot)
+
+
+def make_task(config: TrainConfig) -> Task:
+    """The task of ``config.env`` with its initial policy drawn from ``config.seed``."""
+    key = jax.random.fold_in(jax.random.key(config.seed), 0)
+    if config.env == "pendulum":
+        params, shapes = pendulum.init_params(key), dict(pendulum.PARAM_SHAPES)
+    else:
+        params = mass_spring.init_params(config.robot, key)
+        shapes = dict(mass_spring.get_robot(config.robot).param_shapes)
+    theta0, unravel = ravel_pytree(params)
+    return Task(config.env, config.robot, shapes, theta0, unravel)
+
+
+@functools.cache
+def _drs_cost(task: Task, toi: bool) -> Callable[[jax.Array], jax.Array]:
+    if task.env == "pendulum":
+        return lambda theta: pendulum.simulate(task.unravel(theta)).cost
+    return lambda theta: mass_spring.simulate(task.robot, task.unravel(theta), toi=toi).loss
+
+
+@functools.cache
+def _population_cost(task: Task) -> Callable[[jax.Array], jax.Array]:
+    """Evaluation on the DRS: the pendulum, or the mass-spring robot with naive contact as in the paper."""
+    unravel_batch = jax.jit(jax.vmap(task.unravel))
+    if task.env == "pendulum":
+        return lambda thetas: pendulum.population_cost(unravel_batch(thetas))
+    return lambda thetas: mass_spring.population_loss(task.robot, unravel_batch(thetas), toi=False)

@@ -1,0 +1,95 @@
+"""``ges-drs train``: run the trainer headless, with a progress bar and a summary line."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from app.config import TrainConfig
+from app.progress import Progress
+from app.run_dir import RunError
+
+RESUME_OVERRIDES = ("iterations", "episodes_budget")
+
+
+@dataclass(frozen=True)
+class TrainCommand(TrainConfig):
+    """Train a controller: every flag is a field of the training configuration."""
+
+    out: Path | None = None
+    """Run directory to create (default: runs/<env>-<algo>-seed<seed>-<time>)."""
+    resume: Path | None = None
+    """Continue this run directory; only --iterations and --episodes-budget may be given with it."""
+
+    def train_config(self) -> TrainConfig:
+        values = {field.name: getattr(self, field.name) for field in dataclasses.fields(TrainConfig)}
+        return TrainConfig(**values)
+
+
+def _default_out(config: TrainConfig) -> Path:
+    return Path("runs") / f"{config.env}-{config.algo}-seed{config.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _open_trainer(command: TrainCommand):
+    from app.trainer import Trainer
+
+    config = command.train_config()
+    if command.resume is None:
+        return Trainer.create(config, command.out or _default_out(config))
+    defaults = TrainConfig()
+    ignored = [
+        field.name
+        for field in dataclasses.fields(TrainConfig)
+        if field.name not in RESUME_OVERRIDES and getattr(config, field.name) != getattr(defaults, field.name)
+    ]
+    if ignored or command.out is not None:
+        flags = ", ".join(
+            f"--{name.replace('_', '-')}" for name in [*ignored, *(["out"] if command.out else [])]
+        )
+        raise RunError(f"{flags} cannot be combined with --resume: the run keeps its own settings")
+    trainer = Trainer.resume(command.resume)
+    # Run control, not a training setting: no new config version, so the log reads as one run.
+    overrides = {name: getattr(config, name) for name in RESUME_OVERRIDES}
+    trainer.config = trainer.config.replace(**overrides)
+    trainer.live.reset(trainer.config, trainer.config_version)
+    return trainer
+
+
+def run(command: TrainCommand) -> int:
+    try:
+        trainer = _open_trainer(command)
+    except RunError as error:
+        print(f"ges-drs train: {error}", file=sys.stderr)
+        return 2
+    config = trainer.config
+    print(f"run directory: {trainer.run_dir.path}", file=sys.stderr)
+    total = config.iterations
+    if config.episodes_budget is not None:
+        per_iteration = 1 if config.algo == "gd" else 2 * config.pairs + 1
+        total = min(total, -(-config.episodes_budget // per_iteration))
+    progress = Progress(total)
+    progress.update(trainer.iteration, "starting")
+
+    def report(record: dict) -> None:
+        status = f"cost {record['cost']:.4g} best {record['best_cost']:.4g} episodes {record['episodes']}"
+        progress.update(record["iteration"] + 1, status)
+
+    try:
+        trainer.run(on_record=report)
+    except KeyboardInterrupt:
+        progress.close()
+        print(f"interrupted after iteration {trainer.iteration}; resume with --resume {trainer.run_dir.path}")
+        return 130
+    finally:
+        trainer.close()
+    progress.close()
+    print(
+        f"{config.algo} on {trainer.task.label} ({config.evaluation_backend}): "
+        f"{trainer.iteration} iterations, {trainer.episodes} episodes, "
+        f"{trainer.sim_rollouts} simulator rollouts, best cost {trainer.best_cost:.6g}, "
+        f"{trainer.wall_time:.1f} s; run directory {trainer.run_dir.path}"
+    )
+    return 0

@@ -1,0 +1,264 @@
+"""The trainer: episode accounting, live changes, faulty backends, run directories and exact resume."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app import cli
+from app.config import TrainConfig
+from app.errors import ConfigError
+from app.live_config import LiveConfig
+from app.run_dir import RunError
+from app.trainer import Trainer
+
+FAST_PENDULUM = TrainConfig(env="pendulum", backend="drs", pairs=2, iterations=6, sigma=0.5, lr=0.05)
+VOLATILE = ("wall_time",)
+
+
+def same_rows(left: list[dict], right: list[dict]) -> bool:
+    strip = [{k: v for k, v in row.items() if k not in VOLATILE} for row in left]
+    return strip == [{k: v for k, v in row.items() if k not in VOLATILE} for row in right]
+
+
+def log_rows(path: Path) -> list[dict]:
+    return [json.loads(line) for line in (path / "log.jsonl").read_text().splitlines()]
+
+
+def run_cli(args: list[str]) -> int:
+    """``ges-drs ARGS`` in-process; tyro exits by itself on a malformed flag (an unknown choice)."""
+    try:
+        return cli.main(args)
+    except SystemExit as exit_:
+        return int(exit_.code)
+
+
+def ges_drs() -> str:
+    return shutil.which("ges-drs") or str(Path(sys.executable).parent / "ges-drs")
+
+
+@pytest.mark.parametrize(
+    ("config", "episodes_per_iteration", "rollouts_per_iteration"),
+    [
+        (FAST_PENDULUM, 5, 1),
+        (FAST_PENDULUM.replace(algo="vanilla", sigma=0.01), 5, 0),
+        (FAST_PENDULUM.replace(algo="gd"), 1, 1),
+        (FAST_PENDULUM.replace(surrogate="shooting", sim_steps=3), 5, 3),
+    ],
+)
+def test_episodes_and_simulator_rollouts_are_counted_alike(
+    config, episodes_per_iteration, rollouts_per_iteration
+):
+    trainer = Trainer(config.replace(iterations=3))
+    records = trainer.run()
+    assert [r["episodes"] for r in records] == [episodes_per_iteration * (i + 1) for i in range(3)]
+    assert [r["sim_rollouts"] for r in records] == [rollouts_per_iteration * (i + 1) for i in range(3)]
+    assert all(math.isfinite(r["cost"]) for r in records)
+
+
+def test_guided_es_improves_the_pendulum_and_logs_the_cosine():
+    trainer = Trainer(FAST_PENDULUM.replace(iterations=8, pairs=4))
+    records = trainer.run()
+    assert records[-1]["best_cost"] < records[0]["cost"] - 0.5
+    assert all(r["surrogate_cosine"] is not None and -1 <= r["surrogate_cosine"] <= 1 for r in records)
+
+
+def test_episode_budget_stops_the_run():
+    trainer = Trainer(FAST_PENDULUM.replace(iterations=50, episodes_budget=12))
+    records = trainer.run()
+    assert len(records) == 3 and records[-1]["episodes"] == 15
+
+
+def test_a_live_change_applies_at_the_next_iteration_and_is_recorded():
+    live = LiveConfig(FAST_PENDULUM)
+    trainer = Trainer(FAST_PENDULUM, live=live)
+    first = trainer.step()
+    live.update(alpha=0.2, lr=0.02)
+    second = trainer.step()
+    assert (first["alpha"], first["config_version"]) == (0.5, 0)
+    assert (second["alpha"], second["lr"], second["config_version"]) == (0.2, 0.02, 1)
+    with pytest.raises(ConfigError, match=r"--alpha = 1.5 is invalid: must be a number in \[0, 1\]"):
+        live.update(alpha=1.5)
+    assert live.snapshot()[0].alpha == 0.2
+
+
+def test_a_live_backend_switch_takes_effect():
+    live = LiveConfig(FAST_PENDULUM)
+    trainer = Trainer(FAST_PENDULUM, live=live)
+    drs = trainer.step()
+    live.update(backend="reality", gap=0.0)
+    reality = trainer.step()
+    assert (drs["backend"], reality["backend"]) == ("drs", "reality")
+    assert type(trainer.backend).__name__ == "RealityBackend"
+    trainer.close()
+
+
+class FaultyBackend:
+    """The real DRS backend with every other candidate's cost replaced by NaN or inf."""
+
+    def __init__(self, inner):
+        self.inner, self.name = inner, "faulty"
+
+    def evaluate(self, thetas: np.ndarray) -> np.ndarray:
+        costs = self.inner.evaluate(thetas)
+        costs[1::4] = np.nan
+        costs[3::4] = np.inf
+        return costs
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_non_finite_costs_leave_the_estimate_and_theta_stays_finite():
+    trainer = Trainer(FAST_PENDULUM.replace(pairs=4))
+    trainer.backend = FaultyBackend(trainer.backend)
+    records = [trainer.step() for _ in range(3)]
+    assert np.all(np.isfinite(np.asarray(trainer.theta)))
+    assert records[-1]["dropped_pairs"] > 0
+    assert records[-1]["dropped_pairs"] == 3 * records[0]["dropped_pairs"]
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        FAST_PENDULUM.replace(backend="reality"),  # noise: the episode counter must be restored
+        FAST_PENDULUM.replace(algo="cma", cma_diagonal=True, sigma=0.05, lr=1.0),
+        TrainConfig(
+            env="mass-spring", robot="robotA", pairs=2, iterations=6, surrogate="shooting", sim_steps=2
+        ),
+    ],
+    ids=["pendulum-reality", "cma", "mass-spring"],
+)
+def test_resume_continues_exactly(tmp_path, config):
+    straight = Trainer.create(config, tmp_path / "straight")
+    straight.run()
+    straight.close()
+    first = Trainer.create(config.replace(iterations=3), tmp_path / "split")
+    first.run()
+    first.close()
+    resumed = Trainer.resume(tmp_path / "split")
+    resumed.config = resumed.config.replace(iterations=6)
+    resumed.live.reset(resumed.config, resumed.config_version)
+    resumed.run()
+    resumed.close()
+    np.testing.assert_allclose(np.asarray(resumed.theta), np.asarray(straight.theta), atol=1e-6)
+    assert same_rows(log_rows(tmp_path / "split"), log_rows(tmp_path / "straight"))
+    assert len(log_rows(tmp_path / "split")) == 6
+
+
+def test_sigkill_at_any_moment_loses_at_most_the_iteration_in_flight(tmp_path):
+    args = ["train", "--env", "pendulum", "--backend", "drs", "--pairs", "2", "--sigma", "0.5", "--seed", "3"]
+    reference = tmp_path / "reference"
+    subprocess.run(
+        [ges_drs(), *args, "--iterations", "40", "--out", str(reference)], check=True, capture_output=True
+    )
+    run = tmp_path / "killed"
+    command = [ges_drs(), *args, "--iterations", "40", "--out", str(run)]
+    for kill_after_rows, delay in ((3, 0.0), (12, 0.0013), (25, 0.0041)):
+        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and process.poll() is None:
+            log = run / "log.jsonl"
+            if log.exists() and log.read_text().count("\n") >= kill_after_rows:
+                break
+            time.sleep(0.005)
+        time.sleep(delay)
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=30)
+        rows = log_rows_tolerant(run)
+        assert [row["iteration"] for row in rows] == list(range(len(rows)))
+        command = [ges_drs(), "train", "--resume", str(run), "--iterations", "40"]
+    subprocess.run(command, check=True, capture_output=True, timeout=300)
+    assert same_rows(log_rows(run), log_rows(reference))
+    final = np.load(run / "checkpoint.npz")["theta"]
+    np.testing.assert_allclose(final, np.load(reference / "checkpoint.npz")["theta"], atol=1e-6)
+
+
+def log_rows_tolerant(path: Path) -> list[dict]:
+    """The complete rows of a log that a kill may have left with half a line."""
+    rows = []
+    for line in (path / "log.jsonl").read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return rows
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "message"),
+    [
+        ("--alpha", "1.5", "--alpha = 1.5 is invalid: must be a number in [0, 1]"),
+        ("--sigma", "0", "--sigma = 0.0 is invalid: must be a finite number > 0"),
+        ("--beta", "-1", "--beta = -1.0 is invalid: must be a finite number > 0"),
+        ("--lr", "0", "--lr = 0.0 is invalid: must be a finite number > 0"),
+        ("--pairs", "0", "--pairs = 0 is invalid: must be an integer >= 1"),
+        ("--k", "0", "--k = 0 is invalid: must be an integer >= 1"),
+        ("--gap", "3", "--gap = 3.0 is invalid: must be a number in [0.0, 2.0]"),
+        ("--optimizer", "lion", "lion"),
+        ("--algo", "pso", "pso"),
+    ],
+)
+def test_bad_flags_exit_two_and_create_nothing(tmp_path, capsys, flag, value, message):
+    out = tmp_path / "run"
+    assert run_cli(["train", flag, value, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_the_installed_command_reports_a_bad_flag_on_one_line(tmp_path):
+    out = tmp_path / "run"
+    result = subprocess.run(
+        [ges_drs(), "train", "--alpha", "1.5", "--out", str(out)], capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 2
+    assert result.stderr == "ges-drs train: --alpha = 1.5 is invalid: must be a number in [0, 1]\n"
+    assert not out.exists()
+
+
+def test_resume_refuses_what_is_not_a_run_or_is_corrupted(tmp_path):
+    with pytest.raises(RunError, match="not a run directory"):
+        Trainer.resume(tmp_path)
+    trainer = Trainer.create(FAST_PENDULUM.replace(iterations=2), tmp_path / "run")
+    trainer.run()
+    checkpoint = tmp_path / "run" / "checkpoint.npz"
+    checkpoint.write_bytes(checkpoint.read_bytes()[:200])
+    before = {path.name: path.read_bytes() for path in (tmp_path / "run").iterdir()}
+    with pytest.raises(RunError, match="corrupted"):
+        Trainer.resume(tmp_path / "run")
+    result = subprocess.run(
+        [ges_drs(), "train", "--resume", str(tmp_path / "run"), "--iterations", "4"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2 and "corrupted" in result.stderr
+    assert {path.name: path.read_bytes() for path in (tmp_path / "run").iterdir()} == before
+
+
+def test_a_new_run_will_not_overwrite_an_existing_one(tmp_path):
+    Trainer.create(FAST_PENDULUM, tmp_path / "run")
+    with pytest.raises(RunError, match="already holds a run"):
+        Trainer.create(FAST_PENDULUM, tmp_path / "run")
+
+
+def test_resume_rejects_flags_it_would_ignore(tmp_path):
+    Trainer.create(FAST_PENDULUM.replace(iterations=1), tmp_path / "run").run()
+    result = subprocess.run(
+        [ges_drs(), "train", "--resume", str(tmp_path / "run"), "--alpha", "0.3"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=dict(os.environ),
+    )
+    assert result.returncode == 2 and "--alpha cannot be combined with --resume" in result.stderr
