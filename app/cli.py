@@ -33,6 +33,11 @@ COMMANDS: dict[str, dict[str, Command] | Command] = {
             config="benchmarks.sims:SimsBenchmark",
             run="benchmarks.sims:run",
         ),
+        "trainer": Command(
+            "Guided-ES iterations/s on the DRS and the trainer's logging/checkpointing overhead",
+            config="benchmarks.trainer:TrainerBenchmark",
+            run="benchmarks.trainer:run",
+        ),
         "quadratic": Command(
             "Guided-ES against plain ES and surrogate SGD on the perturbed quadratic (f - f* per method)",
             config="benchmarks.quadratic:QuadraticBenchmark",

@@ -106,7 +106,7 @@ class Trainer:
         config, theta = self.config, self.state.mean
         surrogate = None
         if config.uses_surrogate:
-            surrogate = _surrogate_builder(self.task, config.toi, config.surrogate_hyper())(theta)
+            surrogate = surrogate_builder(self.task, config.toi, config.surrogate_hyper())(theta)
         candidates, asked = self.strategy.ask(self.state, surrogate)
         centroid_is_candidate = config.algo == "gd"
         batch = candidates if centroid_is_candidate else jnp.concatenate([theta[None], candidates])
@@ -217,6 +217,7 @@ def _make_strategy(config: TrainConfig, task: Task) -> Strategy:
 
 
 @functools.cache
-def _surrogate_builder(task: Task, toi: bool, hyper: SurrogateHyper) -> Callable[[jax.Array], Surrogate]:
+def surrogate_builder(task: Task, toi: bool, hyper: SurrogateHyper) -> Callable[[jax.Array], Surrogate]:
+    """The jitted surrogate of ``task``'s DRS cost at θ; cached, so each setting compiles once."""
     cost = task.drs_cost(toi)
     return jax.jit(lambda theta: build_surrogate(hyper, cost, theta))
