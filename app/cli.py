@@ -22,6 +22,11 @@ class Command:
 
 
 COMMANDS: dict[str, dict[str, Command] | Command] = {
+    "dashboard": Command(
+        "serve the live training dashboard in the browser (http://127.0.0.1:8080)",
+        config="app.dashboard_cmd:DashboardCommand",
+        run="app.dashboard_cmd:run",
+    ),
     "train": Command(
         "train a controller headless (Guided-ES, Vanilla-ES, CMA-ES or GD) and write a run directory",
         config="app.train_cmd:TrainCommand",
@@ -37,6 +42,11 @@ COMMANDS: dict[str, dict[str, Command] | Command] = {
             "Guided-ES iterations/s on the DRS and the trainer's logging/checkpointing overhead",
             config="benchmarks.trainer:TrainerBenchmark",
             run="benchmarks.trainer:run",
+        ),
+        "dashboard": Command(
+            "what the dashboard costs training, scene updates/s, GUI change latency",
+            config="benchmarks.dashboard:DashboardBenchmark",
+            run="benchmarks.dashboard:run",
         ),
         "quadratic": Command(
             "Guided-ES against plain ES and surrogate SGD on the perturbed quadratic (f - f* per method)",

@@ -1,0 +1,133 @@
+"""What the dashboard offers and how it names it: the environment, algorithm and backend choices, the
+configuration it starts with, run labels, and the settings that must follow a change of algorithm.
+
+Browser-free and JAX-free, so that the session, the controls and the tests share one set of names.
+"""
+
+from __future__ import annotations
+
+import math
+
+from app.config import TrainConfig
+from sims.flat_params import flat_size
+from sims.pendulum_model import N_PARAMS as PENDULUM_PARAMS
+from sims.robots import ROBOT_NAMES, get_robot
+
+# The dashboard trains until it is paused or its episode budget is spent, not for a fixed count.
+MAX_ITERATIONS = 10**9
+
+# The trainer's own defaults (pendulum, Guided-ES, the reality model) learn visibly on a laptop CPU: the
+# centroid's cost fell from 17.2 to 4.7 in 15 iterations (~7 s) and to 2.8 in 75 (~35 s) on this machine.
+DASHBOARD_DEFAULTS = TrainConfig(iterations=MAX_ITERATIONS)
+
+ENVIRONMENTS: dict[str, tuple[str, str | None]] = {
+    "pendulum": ("pendulum", None),
+    **{f"mass-spring {robot}": ("mass-spring", robot) for robot in ROBOT_NAMES},
+}
+ALGORITHMS: dict[str, str] = {
+    "Guided-ES": "guided",
+    "Vanilla-ES": "vanilla",
+    "CMA-ES": "cma",
+    "GD on the DRS": "gd",
+}
+# The hardware rig joins this table once its backend exists (the hardware issue).
+BACKENDS: dict[str, str] = {"Simulated (DRS)": "drs", "Reality model": "reality"}
+
+ALGORITHM_LABELS = {value: label for label, value in ALGORITHMS.items()}
+BACKEND_LABELS = {value: label for label, value in BACKENDS.items()}
+
+# σ conventions (see TrainConfig): Guided-ES's σ is the perturbation's total norm, Vanilla-ES's and
+# CMA-ES's is per coordinate. GD has no σ.
+PER_COORDINATE_SIGMA = ("vanilla", "cma")
+NORM_SIGMA = ("guided",)
+CMA_MEAN_STEP = 1.0  # pycma's own CMA_cmean: with the ES learning rate (0.01) CMA-ES would barely move
+
+RACE_ALGORITHMS = ("guided", "vanilla", "cma")
+RACE_EPISODES = 420  # 20 iterations of 10 antithetic pairs plus the centroid
+RACE_NOTE = (
+    "Race: Guided-ES, Vanilla-ES and CMA-ES one after another from the same θ0 and seed, each with the "
+    f"same episode budget (the budget below, or {RACE_EPISODES} if none). Vanilla-ES and CMA-ES take "
+    "σ per coordinate, set to σ/√n so that every perturbation has the same norm; CMA-ES uses pycma's mean "
+    "step (lr = 1) and, on the pendulum, a diagonal covariance: full CMA-ES on 4,801 parameters is too "
+    "slow for a live demo."
+)
+
+
+def environment_label(config: TrainConfig) -> str:
+    return "pendulum" if config.env == "pendulum" else f"mass-spring {config.robot}"
+
+
+def parameter_count(config: TrainConfig) -> int:
+    """n, the length of θ for the configuration's environment."""
+    if config.env == "pendulum":
+        return PENDULUM_PARAMS
+    return flat_size(get_robot(config.robot).param_shapes)
+
+
+def adjust_settings(before: TrainConfig, after: TrainConfig) -> tuple[TrainConfig, list[str]]:
+    """The settings that must follow a change, with a notice for each one adjusted.
+
+    - σ keeps the perturbation's norm when the algorithm switches between a norm σ and a per-coordinate σ;
+    - CMA-ES takes pycma's mean step as its lr, and leaving CMA-ES restores the ES default;
+    - CMA-ES on the pendulum keeps a diagonal covariance (a full one on 4,801 parameters is too slow).
+    """
+    notices = []
+    if before.algo != after.algo:
+        root_n = math.sqrt(parameter_count(after))
+        if before.algo in NORM_SIGMA and after.algo in PER_COORDINATE_SIGMA:
+            after = after.replace(sigma=after.sigma / root_n)
+            notices.append(f"σ → {after.sigma:.4g} per coordinate (σ/√n, the same perturbation norm)")
+        elif before.algo in PER_COORDINATE_SIGMA and after.algo in NORM_SIGMA:
+            after = after.replace(sigma=after.sigma * root_n)
+            notices.append(f"σ → {after.sigma:.4g}, the perturbation's norm (σ·√n)")
+        if after.algo == "cma":
+            after = after.replace(lr=CMA_MEAN_STEP)
+            notices.append(f"lr → {CMA_MEAN_STEP:g}, pycma's mean step")
+        elif before.algo == "cma":
+            after = after.replace(lr=DASHBOARD_DEFAULTS.lr)
+            notices.append(f"lr → {DASHBOARD_DEFAULTS.lr:g}, the default for {ALGORITHM_LABELS[after.algo]}")
+    if after.algo == "cma" and after.env == "pendulum" and not after.cma_diagonal:
+        after = after.replace(cma_diagonal=True)
+        notices.append(
+            "CMA-ES on the pendulum keeps a diagonal covariance: a full one on 4,801 parameters is too slow"
+        )
+    return after, notices
+
+
+def race_configs(config: TrainConfig) -> list[TrainConfig]:
+    """Guided-ES, Vanilla-ES and CMA-ES with ``config``'s shared settings, seed and one episode budget."""
+    budget = config.episodes_budget or RACE_EPISODES
+    guided = adjust_settings(config, config.replace(algo="guided"))[0].replace(episodes_budget=budget)
+    return [adjust_settings(guided, guided.replace(algo=algo))[0] for algo in RACE_ALGORITHMS]
+
+
+def run_label(number: int, config: TrainConfig, tag: str = "") -> str:
+    """The legend entry of a run: its number, algorithm, environment, backend and key settings."""
+    settings = {
+        "guided": f"α={config.alpha:g} σ={config.sigma:g} P={config.pairs} k={config.k}",
+        "vanilla": f"σ={config.sigma:.3g} P={config.pairs}",
+        "cma": f"σ={config.sigma:.3g} P={config.pairs}" + (" diag" if config.cma_diagonal else ""),
+        "gd": f"lr={config.lr:g}",
+    }[config.algo]
+    environment = "pendulum" if config.env == "pendulum" else config.robot
+    backend = "DRS" if config.evaluation_backend == "drs" else "reality"
+    return f"#{number} {tag}{ALGORITHM_LABELS[config.algo]} · {environment} · {backend} · {settings}"
+
+
+def describe_change(name: str, old: object, new: object) -> str:
+    """One change for the events box: ``α 0.5 → 0.2``."""
+    symbols = {"alpha": "α", "sigma": "σ", "beta": "β", "pairs": "P", "sim_steps": "T_sim", "toi": "TOI"}
+    label = symbols.get(name, name.replace("_", " "))
+    return f"{label} {_shown(name, old)} → {_shown(name, new)}"
+
+
+def _shown(name: str, value: object) -> str:
+    if name == "backend":
+        return BACKEND_LABELS.get(value, "default") if value is not None else "default"
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if name == "episodes_budget" and value is None:
+        return "none"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)

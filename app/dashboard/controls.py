@@ -1,0 +1,299 @@
+"""The controls, built for each client with its own GUI handles (``client.gui``), so that a read-only
+client's widgets can be disabled for it alone and what it sends changes only its own copy.
+
+Every callback first asks the presenter gate about the client that sent the change; a refused change is
+reverted in that client's widget and never reaches the session. Typed numbers are committed
+``DEBOUNCE_S`` after the last keystroke (the browser sends every keystroke, and "0" on the way to "0.05"
+is no setting to apply); values out of range are clamped with a notice, values the configuration rejects
+are reverted with its reason. A client that disconnects has its uncommitted edits dropped.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import viser
+
+from app.config import TrainConfig
+from app.dashboard.choices import RACE_NOTE
+from app.dashboard.fields import (
+    CHECKBOXES,
+    CHOICES,
+    NUMBERS,
+    NumberSpec,
+    bounded,
+    config_changes,
+    widget_value,
+)
+from app.dashboard.gate import PresenterGate
+from app.dashboard.scene import SceneView
+from app.dashboard.session import TrainingSession
+from app.errors import ConfigError
+
+DEBOUNCE_S = 0.4
+NO_RUNS = "(no saved runs)"
+SPEED_RANGE = (0.0, 4.0)
+
+
+class ControlPanel:
+    """One client's folders of controls, bound to the session's configuration."""
+
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        session: TrainingSession,
+        gate: PresenterGate,
+        *,
+        scene: SceneView,
+        on_change: Callable[[], None],
+    ):
+        self.client, self.session, self.gate = client, session, gate
+        self.scene, self.on_change = scene, on_change
+        self.inputs: dict[str, viser.GuiInputHandle] = {}
+        self._shown: dict[str, Any] = {}  # what the last sync showed, per setting
+        self._gated: list[viser.GuiInputHandle] = []
+        self._timers: dict[str, threading.Timer] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+        self._build(client.gui, session.config)
+        self.set_authorised(gate.may_change(client.client_id))
+
+    # Building --------------------------------------------------------------------------------------
+
+    def _build(self, gui: viser.GuiApi, config: TrainConfig) -> None:
+        if not self.gate.open:
+            self.presenter = gui.add_folder("Presenter", order=2)
+            with self.presenter:
+                gui.add_markdown("Read-only: the presenter's token unlocks the controls.")
+                self.token = gui.add_text("token", "")
+                gui.add_button("Unlock", icon=viser.Icon.LOCK).on_click(self._unlock)
+        with gui.add_folder("Run", order=3):
+            for label, action, color in (
+                ("Start", self.session.start, "green"),
+                ("Pause", self.session.pause, "yellow"),
+                ("Step", self.session.step, None),
+                ("Reset", self.session.reset, None),
+            ):
+                self._button(gui, label, action, color=color)
+            self._button(gui, "Race", self._race, hint=RACE_NOTE, color="violet")
+        with gui.add_folder("Task", order=4):
+            self._choice(gui, "environment", config)
+            self._choice(gui, "algo", config)
+            self._number(gui, "seed", config)
+            self._number(gui, "episodes_budget", config)
+            self._checkbox(
+                gui, "cma_diagonal", config, "CMA-ES: diagonal covariance (kept on for the pendulum)"
+            )
+        with gui.add_folder("Strategy", order=5):
+            for name in ("alpha", "sigma", "beta", "lr", "pairs", "k"):
+                self._number(gui, name, config)
+            self._choice(gui, "optimizer", config)
+            self._choice(gui, "surrogate", config)
+            self._number(gui, "sim_steps", config)
+            self._number(gui, "sim_lr", config)
+            self._checkbox(
+                gui, "toi", config, "mass-spring surrogates from the DRS with time-of-impact contact"
+            )
+        with gui.add_folder("Evaluation", order=6):
+            self._choice(gui, "backend", config)
+            self._number(gui, "gap", config)
+        with gui.add_folder("View", order=7):
+            self.speed = gui.add_slider(
+                "replay speed",
+                *SPEED_RANGE,
+                0.1,
+                self.scene.speed,
+                hint="1 = real time; 0 freezes the replay",
+            )
+            self.speed.on_update(self._guarded(self.speed, self._set_speed))
+            self.overlay = gui.add_checkbox("overlay", self.scene.overlay, hint="the other model, ghosted")
+            self.overlay.on_update(self._guarded(self.overlay, self._set_overlay))
+            self._gated += [self.speed, self.overlay]
+            gui.add_button("Frame camera", icon=viser.Icon.CAMERA).on_click(
+                lambda _: self.scene.frame_camera(self.client)
+            )
+        with gui.add_folder("Runs", order=8, expand_by_default=False):
+            self.save_name = gui.add_text("save as", "my-run")
+            self._button(gui, "Save run", lambda: self.session.save_run(self.save_name.value))
+            self.load_choice = gui.add_dropdown("run", (NO_RUNS,))
+            self._button(gui, "Load run", lambda: self.session.load_run(self.load_choice.value))
+            self._gated += [self.save_name, self.load_choice]
+
+    def _button(self, gui: viser.GuiApi, label: str, action: Callable[[], Any], **style: Any) -> None:
+        button = gui.add_button(label, **style)
+
+        def clicked(event: viser.GuiEvent) -> None:
+            if not self.gate.may_change(event.client_id):
+                self._notify("Read-only", "enter the presenter token to change anything", "red")
+                return
+            try:
+                action()
+            except ConfigError as error:
+                self._notify(f"{label} refused", str(error), "red")
+
+        button.on_click(clicked)
+        self._gated.append(button)
+
+    def _number(self, gui: viser.GuiApi, name: str, config: TrainConfig) -> None:
+        spec = NUMBERS[name]
+        value = widget_value(name, config)
+        kind = int if spec.integer else float
+        if spec.slider:
+            handle = gui.add_slider(
+                spec.label, kind(spec.low), kind(spec.high), kind(spec.step), kind(value), hint=spec.hint
+            )
+        else:
+            handle = gui.add_number(
+                spec.label,
+                kind(value),
+                min=kind(spec.low),
+                max=kind(spec.high),
+                step=kind(spec.step),
+                hint=spec.hint,
+            )
+        handle.on_update(
+            self._guarded(
+                handle, lambda value: self._debounce(name, lambda: self._commit_number(spec, value))
+            )
+        )
+        self._register(name, handle)
+
+    def _choice(self, gui: viser.GuiApi, name: str, config: TrainConfig) -> None:
+        label, options = CHOICES[name]
+        handle = gui.add_dropdown(label, options, initial_value=widget_value(name, config))
+        handle.on_update(self._guarded(handle, lambda value: self._commit(name, config_changes(name, value))))
+        self._register(name, handle)
+
+    def _checkbox(self, gui: viser.GuiApi, name: str, config: TrainConfig, hint: str) -> None:
+        handle = gui.add_checkbox(CHECKBOXES[name], widget_value(name, config), hint=hint)
+        handle.on_update(self._guarded(handle, lambda value: self._commit(name, {name: bool(value)})))
+        self._register(name, handle)
+
+    def _register(self, name: str, handle: viser.GuiInputHandle) -> None:
+        self.inputs[name] = handle
+        self._shown[name] = handle.value
+        self._gated.append(handle)
+
+    # Callbacks -------------------------------------------------------------------------------------
+
+    def _guarded(self, handle: viser.GuiInputHandle, apply: Callable[[Any], None]) -> Callable:
+        def callback(event: viser.GuiEvent) -> None:
+            if event.client_id is None:  # the server's own assignment (sync or revert), not a change
+                return
+            if not self.gate.may_change(event.client_id):
+                # Revert this client's copy (and its disabled state, which a tampered page may have
+                # cleared): the change never reaches the session.
+                self.sync(self.session.config, revert=True)
+                self.set_authorised(False)
+                self._notify("Read-only", "enter the presenter token to change anything", "red")
+                return
+            apply(handle.value)
+
+        return callback
+
+    def _debounce(self, name: str, commit: Callable[[], None]) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            if name in self._timers:
+                self._timers[name].cancel()
+            timer = threading.Timer(DEBOUNCE_S, self._fire, args=(name, commit))
+            timer.daemon = True
+            self._timers[name] = timer
+            timer.start()
+
+    def _fire(self, name: str, commit: Callable[[], None]) -> None:
+        with self._lock:
+            if self._closed or self._timers.get(name) is None:
+                return
+            del self._timers[name]
+        commit()
+
+    def _commit_number(self, spec: NumberSpec, typed: float) -> None:
+        try:
+            value, notice = bounded(spec, typed)
+        except ConfigError as error:
+            self._reject(error)
+            return
+        if notice is not None:
+            self._notify("Clamped", notice, "yellow")
+            self.inputs[spec.field].value = 0 if value is None else value
+        self._commit(spec.field, {spec.field: value})
+
+    def _commit(self, name: str, changes: dict[str, Any]) -> None:
+        try:
+            notices = self.session.update(**changes)
+        except ConfigError as error:
+            self._reject(error)
+            return
+        for notice in notices:
+            self._notify("Adjusted", notice, "blue")
+        self.on_change()
+
+    def _reject(self, error: ConfigError) -> None:
+        self._notify("Rejected", str(error), "red")
+        self.sync(self.session.config, revert=True)
+
+    def _race(self) -> None:
+        self.session.race()
+        self._notify("Race", RACE_NOTE, "violet")
+
+    def _set_speed(self, value: float) -> None:
+        self.scene.speed = min(max(float(value), SPEED_RANGE[0]), SPEED_RANGE[1])
+        self.on_change()
+
+    def _set_overlay(self, value: bool) -> None:
+        self.scene.overlay = bool(value)
+        self.on_change()
+
+    def _unlock(self, event: viser.GuiEvent) -> None:
+        refusal = self.gate.unlock(event.client_id, self.token.value)
+        if refusal is not None:
+            self._notify("Not unlocked", refusal, "red")
+            return
+        self.token.value = ""
+        self.set_authorised(True)
+        self._notify("Unlocked", "you are the presenter: the controls are live", "green")
+
+    def _notify(self, title: str, body: str, color: str) -> None:
+        if not self._closed:
+            self.client.add_notification(title, body, auto_close_seconds=6.0, color=color)
+
+    # Kept in step with the session (called by the dashboard's refresher) -----------------------------
+
+    def sync(self, config: TrainConfig, *, revert: bool = False) -> None:
+        """Show what changed in ``config`` (and the scene's settings) since the last sync.
+
+        Only changes are pushed: a widget the user is editing, whose new value is still on its way to the
+        session, keeps it. ``revert`` resets every widget to the session's value (a refused change)."""
+        handles = {**self.inputs, "speed": self.speed, "overlay": self.overlay}
+        values = {name: widget_value(name, config) for name in self.inputs}
+        values.update(speed=self.scene.speed, overlay=self.scene.overlay)
+        with self._lock:
+            typing = set(self._timers)
+        for name, handle in handles.items():
+            value = values[name]
+            if revert or (value != self._shown.get(name) and name not in typing):
+                handle.value = value
+                self._shown[name] = value
+
+    def show_runs(self, names: list[str]) -> None:
+        options = tuple(names) or (NO_RUNS,)
+        if self.load_choice.options != options:
+            self.load_choice.options = options
+
+    def set_authorised(self, authorised: bool) -> None:
+        for handle in self._gated:
+            handle.disabled = not authorised
+        if not self.gate.open:
+            self.presenter.visible = not authorised
+
+    def close(self) -> None:
+        """The client left: drop its edits that were still being typed."""
+        with self._lock:
+            self._closed = True
+            for timer in self._timers.values():
+                timer.cancel()
+            self._timers.clear()

@@ -1,0 +1,147 @@
+"""The settings the controls edit: each numeric setting's widget and valid range, each choice's options,
+and the translation between a widget's value and the training configuration. Browser-free."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from app.config import OptimizerName, SurrogateKind, TrainConfig
+from app.dashboard.choices import (
+    ALGORITHM_LABELS,
+    ALGORITHMS,
+    BACKEND_LABELS,
+    BACKENDS,
+    ENVIRONMENTS,
+    environment_label,
+)
+from app.errors import ConfigError
+from sims.reality.pendulum import GAP_RANGE
+
+
+@dataclass(frozen=True)
+class NumberSpec:
+    """A numeric setting: its widget, its valid range and, for ``optional``, 0 meaning "none"."""
+
+    field: str
+    label: str
+    low: float
+    high: float
+    step: float
+    hint: str
+    slider: bool = False
+    integer: bool = False
+    optional: bool = False
+
+
+NUMBERS = {
+    spec.field: spec
+    for spec in (
+        NumberSpec(
+            "alpha", "α", 0.0, 1.0, 0.01, "Guided-ES: weight of the full space (1 − α: the surrogates')", True
+        ),
+        NumberSpec(
+            "sigma",
+            "σ",
+            1e-6,
+            10.0,
+            1e-5,
+            "Guided-ES: the perturbation's norm; Vanilla-ES, CMA-ES: per coordinate",
+        ),
+        NumberSpec("beta", "β", 1e-3, 100.0, 0.01, "Guided-ES: scale of the gradient estimate"),
+        NumberSpec(
+            "lr", "lr", 1e-6, 10.0, 1e-5, "learning rate of the optimiser (CMA-ES: pycma's mean step)"
+        ),
+        NumberSpec("pairs", "P", 1, 100, 1, "antithetic pairs per iteration: 2P + 1 episodes", integer=True),
+        NumberSpec(
+            "k", "k", 1, 32, 1, "Guided-ES: how many recent surrogates span the subspace", integer=True
+        ),
+        NumberSpec(
+            "sim_steps",
+            "T_sim",
+            1,
+            100,
+            1,
+            "shooting surrogate: optimiser steps inside the DRS",
+            integer=True,
+        ),
+        NumberSpec(
+            "sim_lr", "T_sim lr", 1e-6, 10.0, 1e-5, "shooting surrogate: the DRS optimiser's learning rate"
+        ),
+        NumberSpec(
+            "gap",
+            "sim-to-real gap",
+            *GAP_RANGE,
+            0.05,
+            "pendulum reality model: 0 the DRS, 1 the rig, 2 exaggerated",
+            True,
+        ),
+        NumberSpec(
+            "seed", "seed", 0, 2**31 - 1, 1, "initial θ and noise; a new seed starts a new run", integer=True
+        ),
+        NumberSpec(
+            "episodes_budget",
+            "episode budget",
+            0,
+            10**8,
+            1,
+            "pause after this many episodes (0: none)",
+            integer=True,
+            optional=True,
+        ),
+    )
+}
+CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
+    "environment": ("environment", tuple(ENVIRONMENTS)),
+    "algo": ("algorithm", tuple(ALGORITHMS)),
+    "optimizer": ("optimiser", OptimizerName.__args__),
+    "surrogate": ("surrogate", SurrogateKind.__args__),
+    "backend": ("evaluation", tuple(BACKENDS)),
+}
+CHECKBOXES = {"toi": "TOI contact fix", "cma_diagonal": "diagonal CMA"}
+
+
+def bounded(spec: NumberSpec, value: float) -> tuple[float | int | None, str | None]:
+    """The value to apply for a typed ``value``, clamped into range, and the notice saying so if it was."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(
+            f"{spec.label} = {value!r} is invalid: must be a number in [{spec.low:g}, {spec.high:g}]"
+        )
+    clamped = min(max(value, spec.low), spec.high)
+    if spec.integer:
+        clamped = round(clamped)
+    notice = None
+    if clamped != value:
+        notice = f"{spec.label} = {value:g} is outside [{spec.low:g}, {spec.high:g}]: clamped to {clamped:g}"
+    return (None if spec.optional and clamped == 0 else clamped), notice
+
+
+def widget_value(name: str, config: TrainConfig) -> Any:
+    """What the widget of setting ``name`` shows for ``config``."""
+    if name == "environment":
+        return environment_label(config)
+    if name == "algo":
+        return ALGORITHM_LABELS[config.algo]
+    if name == "backend":
+        return BACKEND_LABELS[config.evaluation_backend]
+    value = getattr(config, name)
+    if name in NUMBERS:
+        return 0 if value is None else value
+    return value
+
+
+def config_changes(name: str, shown: Any) -> dict[str, Any]:
+    """The configuration changes a widget's new value asks for; ``ConfigError`` for an unknown choice."""
+    if name in CHOICES:
+        label, options = CHOICES[name]
+        if shown not in options:
+            raise ConfigError(f"{label} {shown!r} is invalid: must be one of {', '.join(options)}")
+    if name == "environment":
+        env, robot = ENVIRONMENTS[shown]
+        return {"env": env} if robot is None else {"env": env, "robot": robot}
+    if name == "algo":
+        return {"algo": ALGORITHMS[shown]}
+    if name == "backend":
+        return {"backend": BACKENDS[shown]}
+    return {name: shown}

@@ -1,0 +1,148 @@
+"""The dashboard's web server: a ``viser.ViserServer`` with the shared scene and learning panel, a control
+panel per client, and the threads that keep them in step with the training session.
+
+Threads (all daemons, all stopped by ``stop``): viser's server thread and callback pool; the session's
+training thread; the replay rollout worker; the scene's replay loop; and the refresher here, which
+updates the status line, stats, events and plots, and re-syncs every client's controls when the
+session's configuration changes (at once after a control change, else every ``REFRESH_S`` seconds).
+
+Nothing reaches the network: viser's share-URL tunnel, which a client can request with one message, is
+unregistered, and its button hidden.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import viser
+from viser import _messages
+
+from app.dashboard.choices import environment_label
+from app.dashboard.controls import ControlPanel
+from app.dashboard.gate import PresenterGate
+from app.dashboard.plots import LearningPanel, escape_markdown
+from app.dashboard.rollouts import ReplayWorker
+from app.dashboard.runs import loadable_runs
+from app.dashboard.scene import SceneView
+from app.dashboard.session import TrainingSession
+from app.dashboard.state import Snapshot
+
+REFRESH_S = 0.5
+STATE_BADGES = {
+    "starting": "Starting",
+    "training": "Training",
+    "paused": "Paused",
+    "finished": "Budget reached",
+    "error": "Error",
+}
+
+
+def status_markdown(snapshot: Snapshot) -> str:
+    status = snapshot.status
+    badge = STATE_BADGES.get(status.state, status.state)
+    if snapshot.racing:
+        badge += " (race)"
+    return f"**{badge}** · {escape_markdown(status.message)}"
+
+
+class Dashboard:
+    """Serves ``session`` on ``host:port``; ``gate`` decides who may change it (default: everyone)."""
+
+    def __init__(
+        self,
+        session: TrainingSession,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        gate: PresenterGate | None = None,
+    ):
+        self.session, self.host, self.requested_port = session, host, port
+        self.gate = gate or PresenterGate()
+        self.panels: dict[int, ControlPanel] = {}
+        self._panels_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._refresher = threading.Thread(target=self._refresh_loop, name="dashboard-refresher", daemon=True)
+
+    def start(self) -> None:
+        self.server = viser.ViserServer(
+            host=self.host, port=self.requested_port, label="ges-drs", verbose=False
+        )
+        # A client's ShareUrlRequest would open a tunnel through viser's share server: not in a classroom.
+        self.server._websock_server.unregister_handler(_messages.ShareUrlRequest)
+        self.server.gui.configure_theme(show_share_button=False, control_width="medium")
+        self.status = self.server.gui.add_markdown("", order=1)
+        self.learning = LearningPanel(self.server)
+        self.replays = ReplayWorker(self.session)
+        self.scene = SceneView(self.server, self.session, self.replays)
+        self.server.on_client_connect(self._connected)
+        self.server.on_client_disconnect(self._disconnected)
+        self.session.start_thread()
+        self.replays.start()
+        self.scene.start()
+        self._refresher.start()
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        """The address to open on this computer (0.0.0.0 is no address to open)."""
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
+        return f"http://{host}:{self.port}"
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._refresher.is_alive():
+            self._refresher.join(5.0)
+        self.scene.stop()
+        self.replays.stop()
+        self.session.stop()
+        with self._panels_lock:
+            for panel in self.panels.values():
+                panel.close()
+            self.panels.clear()
+        self.server.stop()
+
+    def client_count(self) -> int:
+        with self._panels_lock:
+            return len(self.panels)
+
+    def _connected(self, client: viser.ClientHandle) -> None:
+        panel = ControlPanel(client, self.session, self.gate, scene=self.scene, on_change=self._wake.set)
+        panel.show_runs(loadable_runs(self.session.runs_dir))
+        with self._panels_lock:
+            self.panels[client.client_id] = panel
+
+    def _disconnected(self, client: viser.ClientHandle) -> None:
+        with self._panels_lock:
+            panel = self.panels.pop(client.client_id, None)
+        if panel is not None:
+            panel.close()
+        self.gate.forget(client.client_id)
+
+    def _refresh_loop(self) -> None:
+        synced_revision = -1
+        shown_status = ""
+        while not self._stop.is_set():
+            woken = self._wake.wait(REFRESH_S)
+            self._wake.clear()
+            snapshot = self.session.snapshot()
+            status = status_markdown(snapshot)
+            if status != shown_status:
+                self.status.content = shown_status = status
+            self.learning.refresh(snapshot, environment_label(snapshot.config))
+            if woken or snapshot.revision != synced_revision:
+                self._sync_panels(snapshot, list_runs=snapshot.revision != synced_revision)
+                synced_revision = snapshot.revision
+
+    def _sync_panels(self, snapshot: Snapshot, *, list_runs: bool) -> None:
+        names = loadable_runs(self.session.runs_dir) if list_runs else None
+        with self._panels_lock:
+            panels = list(self.panels.values())
+        for panel in panels:
+            panel.sync(snapshot.config)
+            if names is not None:
+                panel.show_runs(names)

@@ -1,0 +1,425 @@
+"""The training session behind the dashboard: a background thread owns the trainer and runs iterations;
+everything else talks to it through short, non-blocking calls.
+
+- ``update(**changes)`` validates the whole configuration at once (``ConfigError``: nothing changes) and
+  writes the live configuration, which the trainer reads at the start of its next iteration; a change of
+  environment, robot, algorithm or seed queues a new run instead.
+- ``start``, ``pause``, ``step``, ``reset``, ``race``, ``save_run`` and ``load_run`` set a flag or queue a
+  command that the thread executes between iterations; none waits for training.
+- ``snapshot()`` and ``latest_policy()`` are what the plots, controls and scene read, at their own pace.
+
+One condition variable guards the shared state, wakes the thread and lets ``wait_until`` observe progress;
+it is never held while the trainer steps, starts or closes. A failing iteration pauses training with the
+error in the status and the events; the trainer changes nothing when a step fails, so a corrected setting
+and Start continue the run.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.config import TrainConfig
+from app.dashboard import runs
+from app.dashboard.choices import (
+    ALGORITHM_LABELS,
+    MAX_ITERATIONS,
+    adjust_settings,
+    describe_change,
+    environment_label,
+    race_configs,
+    run_label,
+)
+from app.dashboard.state import Event, Policy, Snapshot, Status, status_of
+from app.live_config import LiveConfig
+from app.trainer import NEW_RUN_FIELDS, Trainer
+
+IDLE_WAIT_S = 0.5  # the thread re-checks its flags at least this often, so stop() never waits long
+RATE_WINDOW = 20  # iterations over which iterations/s is measured
+EVENTS_KEPT = 200
+HIDDEN_CHANGES = ("iterations",)  # run control, not a setting a student sees changing
+
+
+class TrainingSession:
+    """Trains in a background thread; ``start_thread()`` begins with a first run of ``config``."""
+
+    def __init__(self, config: TrainConfig, runs_dir: Path, *, autostart: bool = True):
+        self.runs_dir = Path(runs_dir)
+        self._changed = threading.Condition()
+        self._desired = config.replace(iterations=MAX_ITERATIONS)
+        self._running = autostart
+        self._step_requests = 0
+        self._stopping = False
+        self._commands: deque[Callable[[], None]] = deque([self._start_desired_run])
+        self._race: deque[TrainConfig] = deque()
+        self._racing = False
+        self._race_results: list[str] = []
+        self._curves: list[runs.RunCurve] = []
+        self._events: deque[Event] = deque(maxlen=EVENTS_KEPT)
+        self._status = Status("starting", "starting the first run")
+        self._policy: Policy | None = None
+        self._arrivals: deque[float] = deque(maxlen=RATE_WINDOW)
+        self._revision = 0
+        self._live: LiveConfig | None = None
+        self._applied: TrainConfig | None = None  # the settings of the last iteration
+        self._trainer: Trainer | None = None  # touched only by the training thread
+        self._busy = False  # a command or an iteration is in flight
+        self._thread = threading.Thread(target=self._run, name="training-session", daemon=True)
+
+    # Lifecycle -------------------------------------------------------------------------------------
+
+    def start_thread(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 30.0) -> None:
+        """Stop after the iteration in flight and close the trainer's backend."""
+        with self._changed:
+            self._stopping = True
+            self._changed.notify_all()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+
+    # Commands (called from GUI callbacks: they return at once) ---------------------------------------
+
+    def start(self) -> None:
+        with self._changed:
+            self._running = True
+            self._status = replace(self._status, state="training", message=self._describe_running())
+            self._touch()
+
+    def pause(self) -> None:
+        """No new iteration starts; the one in flight finishes and is recorded."""
+        with self._changed:
+            self._running, self._step_requests = False, 0
+            self._status = replace(self._status, state="paused", message=self._describe_running())
+            self._touch()
+
+    def step(self) -> None:
+        """Pause, then run exactly one more iteration."""
+        with self._changed:
+            self._running = False
+            self._step_requests += 1
+            self._touch()
+
+    def reset(self) -> None:
+        """A new run from θ0 with the current settings; the previous curves stay in the plots."""
+        with self._changed:
+            self._cancel_race()
+            self._commands.append(self._start_desired_run)
+            self._touch()
+
+    def race(self) -> None:
+        with self._changed:
+            self._commands.append(self._start_race)
+            self._touch()
+
+    def update(self, **changes: Any) -> list[str]:
+        """Apply ``changes`` from the next iteration (or as a new run); returns notices of settings that
+        followed. ``ConfigError`` names the bad value and its range, and nothing changes."""
+        with self._changed:
+            before = self._desired
+            after, notices = adjust_settings(before, before.replace(**changes))
+            if after == before:
+                return notices
+            self._desired = after
+            current = self._live.snapshot()[0] if self._live is not None else None
+            if current is None or any(getattr(after, f) != getattr(current, f) for f in NEW_RUN_FIELDS):
+                self._cancel_race()
+                if self._start_desired_run not in self._commands:
+                    self._commands.append(self._start_desired_run)
+            elif self._racing:
+                notices.append("the race keeps its own settings: this applies to the run after it")
+            else:
+                live = {f.name: getattr(after, f.name) for f in fields(TrainConfig)}
+                self._live.update(
+                    **{name: value for name, value in live.items() if name not in NEW_RUN_FIELDS}
+                )
+            self._touch()
+            return notices
+
+    def save_run(self, name: str) -> Path:
+        """Copy the current run directory to ``runs_dir/name`` between iterations."""
+        target = runs.save_path(self.runs_dir, name)
+        with self._changed:
+            self._commands.append(lambda: self._save(target))
+            self._touch()
+        return target
+
+    def load_run(self, name: str) -> None:
+        """Continue a run directory of ``runs_dir`` (a copy of it) as the current run."""
+        source = runs.load_source(self.runs_dir, name)
+        with self._changed:
+            self._cancel_race()
+            self._commands.append(lambda: self._load(source))
+            self._touch()
+
+    # Reading ---------------------------------------------------------------------------------------
+
+    @property
+    def config(self) -> TrainConfig:
+        with self._changed:
+            return self._desired
+
+    def snapshot(self) -> Snapshot:
+        with self._changed:
+            return Snapshot(
+                self._revision,
+                self._desired,
+                self._status,
+                tuple(curve.copy() for curve in self._curves),
+                tuple(self._events),
+                self._racing,
+                self._running,
+            )
+
+    @property
+    def trainer(self) -> Trainer | None:
+        """The current run's trainer. The training thread owns it: touch it only while ``wait_idle`` holds
+        (paused, nothing queued, nothing in flight)."""
+        return self._trainer
+
+    def latest_policy(self) -> Policy | None:
+        with self._changed:
+            return self._policy
+
+    def wait_until(self, predicate: Callable[[Snapshot], bool], timeout: float) -> Snapshot:
+        """The first snapshot satisfying ``predicate``; ``TimeoutError`` after ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while True:
+                snapshot = self.snapshot()
+                if predicate(snapshot):
+                    return snapshot
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f"session did not get there in {timeout} s; status: {snapshot.status}")
+                self._changed.wait(left)
+
+    def wait_idle(self, timeout: float) -> Snapshot:
+        """Wait until no iteration is in flight or due (after ``pause``, the one in flight has finished)."""
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while self._busy or self._commands or self._running or self._step_requests:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f"session still busy after {timeout} s")
+                self._changed.wait(left)
+            return self.snapshot()
+
+    # The training thread ---------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            while (work := self._next_work()) is not None:
+                try:
+                    work()
+                except Exception as error:  # a failing command must not end the session: show it
+                    with self._changed:
+                        self._running, self._step_requests = False, 0
+                        self._fail(error)
+                finally:
+                    with self._changed:
+                        self._busy = False
+                        self._changed.notify_all()
+        finally:
+            self._close_trainer()
+
+    def _next_work(self) -> Callable[[], None] | None:
+        with self._changed:
+            while not self._stopping:
+                if self._commands:
+                    self._busy = True
+                    return self._commands.popleft()
+                if self._trainer is not None and (self._running or self._step_requests):
+                    if self._budget_spent():
+                        self._finish_run()
+                        continue
+                    if not self._running:
+                        self._step_requests -= 1
+                    self._busy = True
+                    return self._iterate
+                self._changed.wait(IDLE_WAIT_S)
+            return None
+
+    def _iterate(self) -> None:
+        trainer = self._trainer
+        try:
+            record = trainer.step()
+        except Exception as error:
+            with self._changed:
+                self._running, self._step_requests = False, 0
+                self._fail(error)
+            return
+        policy = self._policy_of(trainer, self._curves[-1].number)
+        with self._changed:
+            self._curves[-1].append(record)
+            self._arrivals.append(time.perf_counter())
+            self._note_changes(record, trainer.config)
+            self._policy = policy
+            state = "training" if self._running else "paused"
+            self._status = self._status_of(trainer, state, self._describe_running())
+            self._touch()
+
+    def _budget_spent(self) -> bool:
+        budget = self._live.snapshot()[0].episodes_budget
+        return budget is not None and self._trainer.episodes >= budget
+
+    def _finish_run(self) -> None:
+        """The episode budget is spent: the next race leg, the end of the race, or a pause."""
+        trainer, number = self._trainer, self._curves[-1].number
+        if self._racing:
+            self._race_results.append(f"{ALGORITHM_LABELS[trainer.config.algo]} {trainer.best_cost:.4g}")
+            if self._race:
+                self._commands.append(self._next_race_leg)
+                return
+            self._racing = False
+            self._event(
+                number,
+                trainer.iteration,
+                f"race finished, best cost after {trainer.episodes} episodes each: "
+                + ", ".join(self._race_results),
+            )
+            self._running = False
+            self._commands.append(self._start_desired_run)
+            return
+        self._running, self._step_requests = False, 0
+        self._status = self._status_of(
+            trainer, "finished", f"episode budget of {trainer.episodes} reached: raise it, or press Reset"
+        )
+        self._event(number, trainer.iteration, "episode budget reached; paused")
+        self._touch()
+
+    def _start_desired_run(self) -> None:
+        with self._changed:
+            config = self._desired
+        self._start_run(config)
+
+    def _start_race(self) -> None:
+        with self._changed:
+            first, *rest = race_configs(self._desired)
+            self._race = deque(rest)
+            self._racing, self._race_results, self._running = True, [], True
+        self._start_run(first, tag=f"race 1/{1 + len(rest)} ")
+
+    def _next_race_leg(self) -> None:
+        with self._changed:
+            if not self._race:  # the race was cancelled after this leg was queued
+                return
+            config = self._race.popleft()
+            leg = len(self._race_results) + 1
+            total = leg + len(self._race)
+            self._running = True
+        self._start_run(config, tag=f"race {leg}/{total} ")
+
+    def _start_run(self, config: TrainConfig, tag: str = "") -> None:
+        number = len(self._curves) + 1
+        self._close_trainer()
+        live = LiveConfig(config)
+        trainer = Trainer.create(config, runs.new_run_path(self.runs_dir, number, config), live=live)
+        curve = runs.RunCurve(
+            number, run_label(number, config, tag), environment_label(config), trainer.run_dir.path
+        )
+        self._adopt(
+            trainer, curve, f"new run {curve.label}", f"new run {curve.label} in {trainer.run_dir.path}"
+        )
+
+    def _save(self, target: Path) -> None:
+        trainer = self._trainer
+        runs.copy_run(trainer.run_dir.path, target)
+        with self._changed:
+            self._event(self._curves[-1].number, trainer.iteration, f"saved the run to {target}")
+            self._touch()
+
+    def _load(self, source: Path) -> None:
+        target = runs.resumed_path(self.runs_dir, source)
+        runs.copy_run(source, target)
+        self._close_trainer()
+        trainer = Trainer.resume(target)
+        # Run control, not a setting: no new config version, so the resumed log reads as one run.
+        trainer.config = trainer.config.replace(iterations=MAX_ITERATIONS)
+        trainer.live.reset(trainer.config, trainer.config_version)
+        number = len(self._curves) + 1
+        curve = runs.RunCurve(
+            number,
+            run_label(number, trainer.config, f"{source.name} "),
+            environment_label(trainer.config),
+            target,
+        )
+        for record in trainer.run_dir.read_log():
+            curve.append(record)
+        with self._changed:
+            self._desired = trainer.config
+        event = f"loaded {source} at iteration {trainer.iteration}; continuing in {target}"
+        self._adopt(trainer, curve, f"resumed {curve.label}", event)
+
+    def _adopt(self, trainer: Trainer, curve: runs.RunCurve, message: str, event: str) -> None:
+        policy = self._policy_of(trainer, curve.number)
+        with self._changed:
+            self._trainer, self._live, self._applied = trainer, trainer.live, trainer.config
+            self._curves.append(curve)
+            self._arrivals.clear()
+            self._policy = policy
+            self._event(curve.number, trainer.iteration, event)
+            self._status = self._status_of(trainer, "training" if self._running else "paused", message)
+            self._touch()
+
+    def _close_trainer(self) -> None:
+        trainer, self._trainer = self._trainer, None
+        if trainer is not None:
+            trainer.close()
+
+    # Helpers (called with the condition held) -------------------------------------------------------
+
+    def _note_changes(self, record: dict, config: TrainConfig) -> None:
+        """Events for the settings that took effect in this iteration."""
+        if self._applied is not None and config != self._applied:
+            changes = [
+                describe_change(f.name, getattr(self._applied, f.name), getattr(config, f.name))
+                for f in fields(TrainConfig)
+                if f.name not in HIDDEN_CHANGES and getattr(self._applied, f.name) != getattr(config, f.name)
+            ]
+            if changes:
+                self._event(self._curves[-1].number, record["iteration"], ", ".join(changes))
+        self._applied = config
+
+    def _fail(self, error: Exception) -> None:
+        reason = f"{type(error).__name__}: {error}"
+        number = self._curves[-1].number if self._curves else 0
+        iteration = self._trainer.iteration if self._trainer is not None else None
+        self._event(number, iteration, f"error, training paused: {reason}")
+        base = self._status if self._trainer is None else self._status_of(self._trainer, "error", "")
+        self._status = replace(base, state="error", message=f"training paused by an error: {reason}")
+        self._touch()
+
+    def _cancel_race(self) -> None:
+        if self._racing:
+            self._race.clear()
+            self._racing = False
+            self._event(self._curves[-1].number if self._curves else 0, None, "race cancelled")
+
+    def _event(self, run: int, iteration: int | None, text: str) -> None:
+        self._events.append(Event(run, iteration, text))
+
+    def _touch(self) -> None:
+        self._revision += 1
+        self._changed.notify_all()
+
+    def _describe_running(self) -> str:
+        label = self._curves[-1].label if self._curves else ""
+        return f"training {label}" if self._running else f"paused: {label}"
+
+    def _status_of(self, trainer: Trainer, state: str, message: str) -> Status:
+        return status_of(
+            trainer, state, message, self._curves[-1].number if self._curves else 0, self._arrivals
+        )
+
+    @staticmethod
+    def _policy_of(trainer: Trainer, run: int) -> Policy:
+        return Policy(run, trainer.iteration, np.asarray(trainer.theta), trainer.config, trainer.task)

@@ -1,0 +1,83 @@
+"""What the training session publishes: its status, events, the policy to draw and its snapshots."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.config import TrainConfig
+from app.dashboard.runs import RunCurve
+from app.tasks import Task
+from app.trainer import Trainer
+
+
+@dataclass(frozen=True)
+class Event:
+    """A line of the events box: what happened, in which run, at which iteration."""
+
+    run: int
+    iteration: int | None
+    text: str
+
+
+@dataclass(frozen=True)
+class Status:
+    """The current run as the stats panel shows it."""
+
+    state: str  # starting | training | paused | finished | error
+    message: str
+    run: int = 0
+    iterations: int = 0
+    episodes: int = 0
+    sim_rollouts: int = 0
+    best_cost: float = math.inf
+    iterations_per_second: float = 0.0
+    dropped_surrogates: int = 0
+    config_version: int = 0
+    run_dir: str = ""
+
+
+@dataclass(frozen=True)
+class Policy:
+    """The centroid to draw: θ after ``iterations_done`` iterations of run ``run``."""
+
+    run: int
+    iterations_done: int
+    theta: np.ndarray
+    config: TrainConfig
+    task: Task
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    revision: int
+    config: TrainConfig  # what the controls show: the current run's settings plus any pending change
+    status: Status
+    runs: tuple[RunCurve, ...]
+    events: tuple[Event, ...]
+    racing: bool
+    running: bool
+
+
+def status_of(trainer: Trainer, state: str, message: str, run: int, arrivals: Sequence[float]) -> Status:
+    """The stats of ``trainer``'s run; iterations/s over the record arrival times ``arrivals``."""
+    record = trainer.last_record or {}
+    rate = 0.0
+    if len(arrivals) >= 2 and arrivals[-1] > arrivals[0]:
+        rate = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+    return Status(
+        state=state,
+        message=message,
+        run=run,
+        iterations=trainer.iteration,
+        episodes=trainer.episodes,
+        sim_rollouts=trainer.sim_rollouts,
+        best_cost=trainer.best_cost,
+        iterations_per_second=rate,
+        dropped_surrogates=int(record.get("dropped_surrogates", 0)),
+        config_version=trainer.config_version,
+        run_dir=str(trainer.run_dir.path),
+    )

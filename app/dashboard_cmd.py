@@ -1,0 +1,91 @@
+"""``ges-drs dashboard``: serve the live training dashboard and print its address.
+
+Training starts at once on the dashboard's defaults (the pendulum, Guided-ES, the reality model), with no
+hardware and no network. The server binds 127.0.0.1 unless ``--share-lan`` (classroom mode) binds every
+interface and prints the presenter token that unlocks the controls.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import signal
+import socket
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+from app.errors import ConfigError
+
+EVERY_INTERFACE = "0.0.0.0"
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class DashboardCommand:
+    """Serve the live training dashboard in the browser."""
+
+    host: str = "127.0.0.1"
+    """Address to bind: a loopback address, or with --share-lan any (127.0.0.1 then means 0.0.0.0)."""
+    port: int = 8080
+    """Port to serve on (viser takes the next free one if it is in use; the printed address says which)."""
+    share_lan: bool = False
+    """Classroom mode: serve the LAN and print a presenter token; clients without it are read-only."""
+    autostart: bool = True
+    """Start training at once (--no-autostart: wait for Start or Step)."""
+    runs_dir: Path = Path("runs")
+    """Every run the dashboard starts writes a trainer run directory here."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.port, bool) or not 1 <= self.port <= 65535:
+            raise ConfigError(f"--port = {self.port!r} is invalid: must be an integer in [1, 65535]")
+        if not self.share_lan and not _is_loopback(self.host):
+            raise ConfigError(
+                f"--host = {self.host!r} would serve the network without a presenter token: "
+                "use --share-lan for classroom mode, or a loopback address"
+            )
+
+    @property
+    def bind_host(self) -> str:
+        return EVERY_INTERFACE if self.share_lan and _is_loopback(self.host) else self.host
+
+
+def run(command: DashboardCommand) -> int:
+    # Imported here: JAX and viser take seconds to load, which `ges-drs --help` must not pay.
+    from app.dashboard import Dashboard, PresenterGate, TrainingSession
+    from app.dashboard.choices import DASHBOARD_DEFAULTS
+
+    command.runs_dir.mkdir(parents=True, exist_ok=True)
+    gate = PresenterGate.with_new_token() if command.share_lan else PresenterGate()
+    session = TrainingSession(DASHBOARD_DEFAULTS, command.runs_dir, autostart=command.autostart)
+    dashboard = Dashboard(session, host=command.bind_host, port=command.port, gate=gate)
+    stopping = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stopping.set())
+    dashboard.start()
+    try:
+        print(dashboard.url, flush=True)
+        if dashboard.port != command.port:
+            print(
+                f"ges-drs dashboard: port {command.port} is in use; serving on {dashboard.port}",
+                file=sys.stderr,
+            )
+        if command.share_lan:
+            print(f"presenter token: {gate.token}", flush=True)
+            lan_url = f"http://{socket.gethostname()}:{dashboard.port}"
+            print(f"students open {lan_url} (or this computer's LAN address), read-only", flush=True)
+        print(f"runs are written under {command.runs_dir}; Ctrl-C stops", file=sys.stderr, flush=True)
+        while not stopping.wait(1.0):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        dashboard.stop()
+    return 0

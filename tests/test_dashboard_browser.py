@@ -1,0 +1,263 @@
+"""The dashboard end to end: ``ges-drs dashboard`` in a subprocess on a free port, driven by Playwright in
+Debian's Chromium (``.ci/run`` installs the ``chromium`` package when it is missing).
+
+Every page only ever contacts 127.0.0.1; in ``--share-lan`` mode the server binds 0.0.0.0 and the test
+still connects through 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import queue
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--enable-unsafe-swiftshader",
+    "--use-angle=swiftshader",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+START_S = 120.0  # import JAX and viser, compile the first iteration
+ROWS_S = 45.0  # a change must show in the log within a few iterations (~1 s each beside the browser)
+
+pytestmark = [
+    pytest.mark.timeout(240),
+    pytest.mark.skipif(
+        not CHROMIUM.exists(), reason="Debian's chromium is not installed (.ci/run installs it)"
+    ),
+]
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def ges_drs() -> str:
+    return shutil.which("ges-drs") or str(Path(sys.executable).parent / "ges-drs")
+
+
+class DashboardProcess:
+    """``ges-drs dashboard ARGS`` with its stdout lines collected by a reader thread."""
+
+    def __init__(self, runs_dir: Path, *args: str):
+        self.runs_dir, self.port = runs_dir, free_port()
+        command = [ges_drs(), "dashboard", "--port", str(self.port), "--runs-dir", str(runs_dir), *args]
+        self.process = subprocess.Popen(
+            command,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.output: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+        self.url = self.wait_for_line(lambda line: line.startswith("http://")).strip()
+
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            self.output.append(line)
+            self.lines.put(line)
+
+    def wait_for_line(self, matches, timeout: float = START_S) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=0.5)
+            except queue.Empty:
+                if self.process.poll() is not None:
+                    break
+                continue
+            if matches(line):
+                return line
+        raise AssertionError("ges-drs dashboard did not print the expected line:\n" + "".join(self.output))
+
+    def rows(self) -> list[dict]:
+        """The log rows of the first run the dashboard started."""
+        logs = sorted(self.runs_dir.glob("*/log.jsonl"))
+        return [json.loads(line) for line in logs[0].read_text().splitlines()] if logs else []
+
+    def wait_for_rows(self, predicate, timeout: float = ROWS_S) -> list[dict]:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            rows = self.rows()
+            if predicate(rows):
+                return rows
+            time.sleep(0.2)
+        raise AssertionError(f"log never satisfied the condition; last row: {self.rows()[-1:]}")
+
+    def stop(self) -> None:
+        self.process.send_signal(signal.SIGTERM)
+        try:
+            self.process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait(timeout=10)
+        assert self.process.returncode == 0, "".join(self.output)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        chromium = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield chromium
+        chromium.close()
+
+
+@pytest.fixture(scope="class")
+def dashboard(tmp_path_factory):
+    process = DashboardProcess(tmp_path_factory.mktemp("runs"))
+    yield process
+    process.stop()
+
+
+def open_page(browser, url: str):
+    page = browser.new_page(viewport={"width": 1280, "height": 760})
+    # Nothing but the dashboard itself may be contacted.
+    page.route(
+        "**/*", lambda route: route.continue_() if "//127.0.0.1:" in route.request.url else route.abort()
+    )
+    page.goto(url)
+    page.get_by_text("Strategy", exact=True).wait_for(timeout=60_000)
+    return page
+
+
+def text_field(page, label: str):
+    """The text box of the widget labelled ``label``: the number box beside a slider (whose own input is
+    hidden), or a text input (which viser renders without the id its label points to)."""
+    return page.locator(
+        f"xpath=//label[normalize-space()='{label}']/ancestor::div[.//input][1]//input[not(@type='hidden')]"
+    )
+
+
+def alpha_field(page):
+    return text_field(page, "α")
+
+
+def type_into(field, text: str) -> None:
+    field.fill(text)
+    field.press("Tab")
+
+
+@pytest.fixture(scope="class")
+def page(browser, dashboard):
+    """The presenter's page, kept open across the tests of the local dashboard (loading one costs seconds)."""
+    presenter = open_page(browser, dashboard.url)
+    yield presenter
+    presenter.close()
+
+
+class TestLocalDashboard:
+    """The default dashboard on 127.0.0.1: one process and one presenter page for the whole class, closed
+    before the classroom-mode test so that its browser does not render two scenes at once."""
+
+    def test_the_page_loads_and_the_scene_is_not_blank(self, page, dashboard):
+        dashboard.wait_for_rows(lambda rows: len(rows) >= 2, timeout=START_S)
+        time.sleep(1.5)  # a replay of the latest centroid has reached the scene
+        canvas = page.locator("canvas").first
+        pixels = (
+            np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB")).reshape(-1, 3).astype(int)
+        )
+        background = np.median(pixels, axis=0)
+        drawn = np.abs(pixels - background).sum(axis=1) > 30
+        rod_red = (pixels[:, 0] > 150) & (pixels[:, 1] < 110) & (pixels[:, 2] < 90)
+        assert drawn.mean() > 0.02, f"only {drawn.mean():.2%} of the canvas differs from its background"
+        assert rod_red.sum() > 50, "the pendulum's rod and bob are not drawn"
+        assert len(np.unique(pixels // 16, axis=0)) > 20
+        assert page.get_by_text("centroid cost · pendulum").count() >= 1
+
+    def test_typing_alpha_changes_the_alpha_in_the_log(self, page, dashboard):
+        before = len(dashboard.rows())
+        type_into(alpha_field(page), "0.2")
+        rows = dashboard.wait_for_rows(lambda rows: rows and rows[-1]["alpha"] == 0.2)
+        assert all(row["alpha"] == 0.5 for row in rows[:before])
+        assert rows[-1]["config_version"] >= 1
+
+    def test_the_toi_checkbox_flips_toi_in_the_log(self, page, dashboard):
+        assert dashboard.rows()[-1]["toi"] is False
+        page.get_by_label("TOI contact fix").check()
+        dashboard.wait_for_rows(lambda rows: rows[-1]["toi"] is True)
+
+    def test_pause_stops_new_rows(self, page, dashboard):
+        page.get_by_role("button", name="Pause").click()
+        page.get_by_text("Paused").first.wait_for(timeout=30_000)
+        time.sleep(1.5)  # the iteration in flight when Pause arrived finishes and is logged
+        paused = len(dashboard.rows())
+        time.sleep(2.5)
+        assert len(dashboard.rows()) == paused
+
+    def test_a_browser_leaving_mid_edit_changes_nothing(self, browser, page, dashboard):
+        leaving = open_page(browser, dashboard.url)
+        leaving.get_by_label("σ", exact=True).fill("0.5")
+        leaving.close()  # before the typed value is committed
+        page.get_by_role("button", name="Start").click()
+        rows_before = len(dashboard.rows())
+        rows = dashboard.wait_for_rows(lambda rows: len(rows) >= rows_before + 2)
+        assert {row["sigma"] for row in rows} == {0.1}
+        assert page.get_by_label("σ", exact=True).input_value() == "0.1"
+        page.get_by_role("button", name="Pause").click()
+
+
+@pytest.fixture(scope="module")
+def shared_dashboard(tmp_path_factory):
+    process = DashboardProcess(tmp_path_factory.mktemp("shared-runs"), "--share-lan", "--no-autostart")
+    token = process.wait_for_line(lambda line: line.startswith("presenter token:")).split(":", 1)[1].strip()
+    yield process, token
+    process.stop()
+
+
+def slider_is_disabled(page, label: str) -> bool:
+    slider = page.locator(f"xpath=//label[normalize-space()='{label}']/ancestor::div[.//input][1]")
+    return slider.locator(".mantine-Slider-trackContainer").get_attribute("data-disabled") == "true"
+
+
+def test_in_share_lan_mode_a_browser_without_the_token_cannot_change_alpha(browser, shared_dashboard):
+    process, token = shared_dashboard
+    page = open_page(browser, process.url)
+    assert slider_is_disabled(page, "α") and page.get_by_label("σ", exact=True).is_disabled()
+    assert page.get_by_role("button", name="Pause").is_disabled()
+    # viser leaves a disabled slider's number box typeable, and a student could re-enable any field in
+    # the page: the server must refuse both.
+    type_into(alpha_field(page), "0.2")
+    sigma = page.get_by_label("σ", exact=True)
+    sigma.evaluate("element => element.removeAttribute('disabled')")
+    type_into(sigma, "0.4")
+    page.get_by_text("enter the presenter token to change anything").first.wait_for(timeout=20_000)
+    assert alpha_field(page).input_value() == "0.5"
+    # With the token, the same browser becomes the presenter: one Step shows what the refused changes
+    # did to the settings (nothing), then α changes.
+    text_field(page, "token").fill(token)
+    page.get_by_role("button", name="Unlock").click()
+    page.get_by_text("you are the presenter").wait_for(timeout=20_000)
+    assert not slider_is_disabled(page, "α") and not page.get_by_label("σ", exact=True).is_disabled()
+    page.get_by_role("button", name="Step").click()
+    (first,) = process.wait_for_rows(lambda rows: len(rows) == 1, timeout=START_S)
+    assert (first["alpha"], first["sigma"], first["config_version"]) == (0.5, 0.1, 0)
+    type_into(alpha_field(page), "0.3")
+    time.sleep(1.0)  # the typed value is committed once typing stops
+    page.get_by_role("button", name="Step").click()
+    rows = process.wait_for_rows(lambda rows: len(rows) == 2)
+    assert rows[1]["alpha"] == 0.3
+    page.close()

@@ -1,0 +1,308 @@
+"""The dashboard's training session without a browser: live changes reach the next iteration, run control,
+new runs keep the old curves, a failing backend pauses training while the server keeps serving."""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from viser import _messages
+
+from app.dashboard import Dashboard, PresenterGate, TrainingSession
+from app.dashboard.choices import DASHBOARD_DEFAULTS, adjust_settings, race_configs
+from app.dashboard.fields import NUMBERS, bounded, config_changes
+from app.dashboard_cmd import DashboardCommand
+from app.errors import ConfigError
+from app.run_dir import RunDirectory
+
+pytestmark = pytest.mark.timeout(120)
+
+# The pendulum on the DRS with two pairs: an iteration takes milliseconds once compiled.
+FAST = DASHBOARD_DEFAULTS.replace(backend="drs", pairs=2)
+ROBOT_A = FAST.replace(env="mass-spring", robot="robotA")
+WAIT_S = 60.0
+
+
+@pytest.fixture(autouse=True)
+def _no_stray_threads():
+    """Every session and dashboard a test starts must stop: no training or replay thread outlives it."""
+    yield
+    names = {"training-session", "replay-rollouts", "scene-replay", "dashboard-refresher"}
+    deadline = time.monotonic() + 10
+    while any(t.name in names for t in threading.enumerate()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [t.name for t in threading.enumerate() if t.name in names]
+
+
+@pytest.fixture
+def make_session(tmp_path):
+    sessions: list[TrainingSession] = []
+
+    def make(config=FAST, *, autostart: bool = False) -> TrainingSession:
+        session = TrainingSession(config, tmp_path / f"runs{len(sessions)}", autostart=autostart)
+        sessions.append(session)
+        session.start_thread()
+        session.wait_until(lambda snapshot: len(snapshot.runs) == 1, WAIT_S)
+        return session
+
+    yield make
+    for session in sessions:
+        session.stop()
+
+
+def rows(session: TrainingSession, run: int = -1) -> list[dict]:
+    return RunDirectory(session.snapshot().runs[run].path).read_log()
+
+
+def step(session: TrainingSession, times: int = 1) -> list[dict]:
+    """Run ``times`` iterations one Step at a time; the current run's log rows."""
+    for _ in range(times):
+        done = len(session.snapshot().runs[-1].costs)
+        session.step()
+        session.wait_until(lambda snapshot, done=done: len(snapshot.runs[-1].costs) == done + 1, WAIT_S)
+    return rows(session)
+
+
+def test_a_new_alpha_applies_at_the_next_iteration_and_appears_in_its_record(make_session):
+    session = make_session()
+    step(session)
+    session.update(alpha=0.2)
+    first, second = step(session)
+    assert (first["alpha"], first["config_version"]) == (0.5, 0)
+    assert (second["alpha"], second["config_version"]) == (0.2, 1)
+    assert any(e.iteration == 1 and e.text == "α 0.5 → 0.2" for e in session.snapshot().events)
+    with pytest.raises(ConfigError, match=r"--alpha = 1.5 is invalid: must be a number in \[0, 1\]"):
+        session.update(alpha=1.5)
+    assert session.config.alpha == 0.2
+
+
+def surrogate_norm(session: TrainingSession, theta: np.ndarray, toi: bool) -> float:
+    cost = session.latest_policy().task.drs_cost(toi)
+    return float(jnp.linalg.norm(jax.jit(jax.grad(cost))(jnp.asarray(theta))))
+
+
+def test_the_toi_switch_changes_the_surrogate_source(make_session):
+    session = make_session(ROBOT_A)
+    theta0 = session.latest_policy().theta
+    (naive,) = step(session)
+    theta1 = session.latest_policy().theta
+    session.update(toi=True)
+    _, toi = step(session)
+    assert (naive["toi"], toi["toi"]) == (False, True)
+    assert naive["surrogate_norm"] == pytest.approx(surrogate_norm(session, theta0, toi=False), rel=1e-4)
+    assert toi["surrogate_norm"] == pytest.approx(surrogate_norm(session, theta1, toi=True), rel=1e-4)
+    assert toi["surrogate_norm"] != pytest.approx(surrogate_norm(session, theta1, toi=False), rel=1e-3)
+
+
+def test_the_backend_switch_takes_effect_at_the_next_iteration(make_session):
+    session = make_session()
+    step(session)
+    session.update(backend="reality", gap=0.5)
+    step(session)
+    session.update(backend="drs")
+    assert [row["backend"] for row in step(session)] == ["drs", "reality", "drs"]
+    assert any("backend Simulated (DRS) → Reality model" in e.text for e in session.snapshot().events)
+
+
+def test_pause_stops_iterations(make_session):
+    session = make_session(autostart=True)
+    session.wait_until(lambda snapshot: len(snapshot.runs[-1].costs) >= 3, WAIT_S)
+    session.pause()
+    paused = session.wait_idle(WAIT_S)
+    time.sleep(1.0)  # long enough for tens of iterations, had any started
+    assert len(session.snapshot().runs[-1].costs) == len(paused.runs[-1].costs) == len(rows(session))
+    assert paused.status.state == "paused"
+
+
+def test_step_runs_exactly_one_iteration(make_session):
+    session = make_session()
+    assert rows(session) == []
+    for expected in (1, 2):
+        session.step()
+        session.wait_idle(WAIT_S)
+        assert len(rows(session)) == expected
+
+
+def test_reset_starts_a_new_run_from_theta0_and_keeps_the_previous_curve(make_session):
+    session = make_session()
+    theta0 = session.latest_policy().theta
+    first_run = step(session, 3)
+    session.reset()
+    snapshot = session.wait_until(lambda snapshot: len(snapshot.runs) == 2, WAIT_S)
+    assert len(snapshot.runs[0].costs) == 3
+    np.testing.assert_array_equal(session.latest_policy().theta, theta0)
+    (restarted,) = step(session)
+    assert restarted["iteration"] == 0 and restarted["cost"] == first_run[0]["cost"]
+    assert snapshot.runs[0].path != snapshot.runs[1].path
+
+
+def test_an_environment_switch_starts_a_new_run_and_keeps_the_previous_curve(make_session):
+    session = make_session()
+    step(session, 2)
+    session.update(env="mass-spring", robot="robotA")
+    snapshot = session.wait_until(lambda snapshot: len(snapshot.runs) == 2, WAIT_S)
+    (record,) = step(session)
+    assert record["env"] == "mass-spring" and record["iteration"] == 0
+    assert [curve.env_label for curve in snapshot.runs] == ["pendulum", "mass-spring robotA"]
+    assert len(session.snapshot().runs[0].costs) == 2 and len(rows(session, 0)) == 2
+
+
+def test_an_algorithm_switch_starts_a_new_run_with_sigma_in_the_new_convention(make_session):
+    session = make_session()
+    notices = session.update(algo="vanilla")
+    session.wait_until(lambda snapshot: len(snapshot.runs) == 2, WAIT_S)
+    assert session.config.sigma == pytest.approx(0.1 / math.sqrt(4801))
+    assert any("σ/√n" in notice for notice in notices)
+    (record,) = step(session)
+    assert record["algo"] == "vanilla" and record["sigma"] == pytest.approx(0.1 / math.sqrt(4801))
+
+
+class UnpluggedBackend:
+    """The real backend, unplugged: every evaluation raises, as a serial rig that went away would."""
+
+    def __init__(self, inner):
+        self.inner, self.name = inner, "unplugged"
+
+    def evaluate(self, thetas: np.ndarray) -> np.ndarray:
+        raise OSError("rig not responding on /dev/ttyUSB0")
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def test_a_failing_backend_pauses_training_with_the_error_shown_while_the_server_keeps_serving(tmp_path):
+    session = TrainingSession(FAST, tmp_path, autostart=False)
+    dashboard = Dashboard(session, port=free_port())
+    dashboard.start()
+    try:
+        session.wait_until(lambda snapshot: len(snapshot.runs) == 1, WAIT_S)
+        step(session)
+        session.wait_idle(WAIT_S)
+        session.trainer.backend = UnpluggedBackend(session.trainer.backend)
+        session.start()
+        failed = session.wait_until(lambda snapshot: snapshot.status.state == "error", WAIT_S)
+        assert not failed.running and "OSError: rig not responding on /dev/ttyUSB0" in failed.status.message
+        assert any("error, training paused" in event.text for event in failed.events)
+        assert len(rows(session)) == 1
+        deadline = time.monotonic() + 10
+        while "rig not responding" not in dashboard.status.content and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "Error" in dashboard.status.content and "rig not responding" in dashboard.status.content
+        with urllib.request.urlopen(dashboard.url, timeout=10) as page:
+            assert page.status == 200 and b"<html" in page.read().lower()
+        # The unplugged backend changed nothing: switching the backend and Start continue the run.
+        session.update(backend="reality", gap=0.0)
+        session.start()
+        session.wait_until(lambda snapshot: len(snapshot.runs[-1].costs) >= 3, WAIT_S)
+        assert [row["iteration"] for row in rows(session)[:3]] == [0, 1, 2]
+        assert rows(session)[1]["backend"] == "reality"
+        assert _messages.ShareUrlRequest not in dashboard.server._websock_server._incoming_handlers
+    finally:
+        dashboard.stop()
+
+
+def test_the_race_runs_three_methods_from_the_same_theta0_with_the_same_budget(make_session):
+    session = make_session(FAST.replace(episodes_budget=15))
+    session.race()
+    # The first run, the three legs, then a fresh run of the settings the race started from.
+    snapshot = session.wait_until(lambda s: len(s.runs) == 5 and not s.racing, WAIT_S)
+    legs = snapshot.runs[1:4]
+    assert [curve.label.split(" · ")[0] for curve in legs] == [
+        "#2 race 1/3 Guided-ES",
+        "#3 race 2/3 Vanilla-ES",
+        "#4 race 3/3 CMA-ES",
+    ]
+    assert [curve.episodes[-1] for curve in legs] == [15, 15, 15]
+    # The centroid's first cost is θ0's on the deterministic DRS: the same for all three.
+    assert len({curve.costs[0] for curve in legs}) == 1
+    assert '"cma_diagonal": true' in RunDirectory(legs[2].path).read_config()
+    assert any(event.text.startswith("race finished") for event in snapshot.events)
+    assert not snapshot.running and snapshot.runs[4].costs == []
+    assert session.config.algo == "guided" and session.config.episodes_budget == 15
+
+
+def test_save_and_load_continue_a_run_in_a_copy(make_session):
+    session = make_session()
+    step(session, 2)
+    saved = session.save_run("demo")
+    session.wait_idle(WAIT_S)
+    assert len(RunDirectory(saved).read_log()) == 2
+    step(session)
+    session.load_run("demo")
+    snapshot = session.wait_until(lambda s: len(s.runs) == 2, WAIT_S)
+    assert snapshot.runs[1].costs == snapshot.runs[0].costs[:2]
+    (*_, resumed) = step(session)
+    assert resumed["iteration"] == 2 and len(RunDirectory(saved).read_log()) == 2
+    with pytest.raises(ConfigError, match=r"run name '\.\./evil' is invalid"):
+        session.save_run("../evil")
+    with pytest.raises(ConfigError, match="is not a run directory"):
+        session.load_run("..")
+
+
+def test_typed_values_are_clamped_with_a_notice_or_rejected_with_the_reason():
+    assert bounded(NUMBERS["alpha"], 1.5) == (1.0, "α = 1.5 is outside [0, 1]: clamped to 1")
+    assert bounded(NUMBERS["pairs"], 0) == (1, "P = 0 is outside [1, 100]: clamped to 1")
+    assert bounded(NUMBERS["sigma"], 0.3) == (0.3, None)
+    assert bounded(NUMBERS["episodes_budget"], 0) == (None, None)
+    with pytest.raises(ConfigError, match="σ = nan is invalid"):
+        bounded(NUMBERS["sigma"], math.nan)
+    assert config_changes("environment", "mass-spring robotC") == {"env": "mass-spring", "robot": "robotC"}
+    with pytest.raises(ConfigError, match="algorithm 'Hill climbing' is invalid: must be one of Guided-ES"):
+        config_changes("algo", "Hill climbing")
+
+
+def test_cma_es_on_the_pendulum_keeps_a_diagonal_covariance_and_the_race_shares_the_perturbation_norm():
+    config, notices = adjust_settings(FAST, FAST.replace(algo="cma"))
+    assert config.cma_diagonal and config.lr == 1.0 and len(notices) == 3
+    assert adjust_settings(config, config.replace(cma_diagonal=False))[0].cma_diagonal
+    guided, vanilla, cma = race_configs(FAST.replace(sigma=0.2))
+    assert vanilla.sigma * math.sqrt(4801) == pytest.approx(guided.sigma) == pytest.approx(0.2)
+    assert cma.sigma == pytest.approx(vanilla.sigma) and {
+        c.episodes_budget for c in (guided, vanilla, cma)
+    } == {420}
+
+
+def test_the_presenter_gate_admits_only_the_token():
+    assert PresenterGate().may_change(7)
+    gate = PresenterGate("abcd2345", retry_delay_s=0.2)
+    assert not gate.may_change(7) and not gate.may_change(None)
+    assert gate.unlock(7, "wrong") == "wrong presenter token"
+    assert gate.unlock(7, "abcd2345") == "too fast: wait a second before trying again"
+    time.sleep(0.25)
+    assert gate.unlock(7, " ABCD2345 ") is None and gate.may_change(7) and not gate.may_change(8)
+    gate.forget(7)
+    assert not gate.may_change(7)
+    token = PresenterGate.with_new_token().token
+    assert len(token) == 8 and token != PresenterGate.with_new_token().token
+
+
+def test_run_directories_land_under_the_runs_dir(make_session, tmp_path):
+    session = make_session()
+    step(session)
+    assert Path(session.snapshot().runs[0].path).parent == tmp_path / "runs0"
+
+
+def test_the_command_binds_loopback_unless_shared_on_the_lan():
+    assert DashboardCommand().bind_host == "127.0.0.1"
+    assert DashboardCommand(share_lan=True).bind_host == "0.0.0.0"
+    assert DashboardCommand(host="192.168.1.5", share_lan=True).bind_host == "192.168.1.5"
+    with pytest.raises(
+        ConfigError, match=r"--host = '0\.0\.0\.0' would serve the network without a presenter token"
+    ):
+        DashboardCommand(host="0.0.0.0")
+    with pytest.raises(ConfigError, match=r"--port = 0 is invalid: must be an integer in \[1, 65535\]"):
+        DashboardCommand(port=0)
