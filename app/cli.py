@@ -27,6 +27,11 @@ COMMANDS: dict[str, dict[str, Command] | Command] = {
         config="app.dashboard_cmd:DashboardCommand",
         run="app.dashboard_cmd:run",
     ),
+    "emulator": Command(
+        "serve an emulated pendulum rig on a pseudo-terminal and print its device path",
+        config="hardware.emulator:EmulatorConfig",
+        run="hardware.emulator:run",
+    ),
     "train": Command(
         "train a controller headless (Guided-ES, Vanilla-ES, CMA-ES or GD) and write a run directory",
         config="app.train_cmd:TrainCommand",
@@ -47,6 +52,11 @@ COMMANDS: dict[str, dict[str, Command] | Command] = {
             "what the dashboard costs training, scene updates/s, GUI change latency",
             config="benchmarks.dashboard:DashboardBenchmark",
             run="benchmarks.dashboard:run",
+        ),
+        "hardware": Command(
+            "serial rig through the emulator: real-time period jitter, lockstep episodes/s",
+            config="benchmarks.hardware:HardwareBenchmark",
+            run="benchmarks.hardware:run",
         ),
         "quadratic": Command(
             "Guided-ES against plain ES and surrogate SGD on the perturbed quadratic (f - f* per method)",

@@ -38,6 +38,10 @@ constant and viscous friction are the model's at every gap. Per effect, with ``h
 
 The cost is the simulator's ``energy_cost`` (the model's constants) on the measured ``q`` and ``dq``.
 
+Step-level plant. ``PendulumPlant`` holds the space and the rig effects and advances them one control
+step (or substep) at a time; ``run_episode`` drives it, and so does the serial rig emulator
+(``hardware.emulator``), which therefore scores a policy exactly as ``run_episode`` does in lockstep.
+
 Noise. Episode ``n`` of a ``RealityPendulum`` (counted from 0 over all its ``evaluate`` and ``rollout``
 calls, in batch order) draws its velocity noise from ``np.random.default_rng(SeedSequence(seed,
 spawn_key=(n,)))``. Each episode carries its own seed, so costs do not depend on the batch being run
@@ -48,6 +52,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -168,40 +173,52 @@ def build_rig(setup: EpisodeSetup) -> tuple[pymunk.Space, pymunk.Body]:
     return space, body
 
 
-def run_episode(setup: EpisodeSetup, params: Mapping[str, np.ndarray], rng: np.random.Generator) -> Rollout:
-    """One episode of ``setup.steps`` measurements; ``u[t]`` is the command computed from measurement ``t``
-    (0 for ``t < HISTORY`` and in the last row), which reaches the motor after the latency and the lag."""
-    model, steps, substeps = setup.model, setup.steps, setup.substeps
-    substep_dt = model.dt / substeps
-    space, body = build_rig(setup)
-    tau_i = setup.current_time_constant
-    current_lag = 1.0 - math.exp(-substep_dt / tau_i) if tau_i > 0 else 1.0
-    # Substep k of step t runs the command of step t + command_offset[k] (none yet if that is negative).
-    command_offset = [(k - setup.latency_substeps) // substeps for k in range(substeps)]
-    resolution = setup.encoder_resolution
-    # Drawn whole even where the gap is 0, so that an episode's noise does not depend on its setup.
-    velocity_noise = setup.velocity_noise * rng.standard_normal(steps)
-    torque_constant, viscous = model.torque_constant, model.viscous_friction
-    coulomb, smoothing_speed = setup.coulomb_friction, setup.coulomb_smoothing_speed
+class PendulumPlant:
+    """The rig driven one control step (or one substep) at a time: the physics of ``run_episode``.
 
-    q = np.empty(steps)
-    dq = np.empty(steps)
-    commands = [0.0] * steps
-    current = 0.0
-    previous_angle = body.angle
-    for t in range(steps):
-        angle = body.angle
-        q[t] = resolution * np.rint(angle / resolution) if resolution > 0 else angle
-        dq[t] = (angle - previous_angle) / model.dt + velocity_noise[t]
-        previous_angle = angle
-        if t == steps - 1:
-            break
-        if t >= HISTORY:
-            recent = slice(t, t - HISTORY, -1)
-            commands[t] = float(policy(params, observation(q[recent], dq[recent]), smooth=setup.smooth))
-        for offset in command_offset:
-            command = commands[t + offset] if t + offset >= 0 else 0.0
-            current += (command - current) * current_lag
+    ``run_episode`` and the serial emulator (``hardware.emulator``) both drive this class, so the rig's
+    physics is written once. ``advance(command, n)`` runs ``n`` substeps with ``command`` as the current
+    the host has latched: it reaches the current loop ``setup.latency_substeps`` substeps later, then
+    follows it with the lag. ``step(command)`` is one control step of ``setup.substeps`` substeps.
+    ``measure()`` is what the controller sees: the angle after the encoder and, as the motor driver's
+    velocity, the angle's change over the last control step divided by ``dt``, plus fresh noise (one draw
+    from the generator per call, so measure exactly once per step to reproduce ``run_episode``).
+    """
+
+    def __init__(self, setup: EpisodeSetup, rng: np.random.Generator):
+        self.setup = setup
+        self.substep_dt = setup.model.dt / setup.substeps
+        tau_i = setup.current_time_constant
+        self._current_lag = 1.0 - math.exp(-self.substep_dt / tau_i) if tau_i > 0 else 1.0
+        self.reset(rng)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Back to rest at ``setup.model.initial_angle`` with no current and no command in flight; the
+        velocity noise is drawn from ``rng`` from now on."""
+        setup = self.setup
+        self.space, self.body = build_rig(setup)
+        self.current = 0.0
+        self._rng = rng
+        # Commands latched but not yet arrived at the current loop, oldest first; none before the start.
+        self._in_flight: deque[float] = deque([0.0] * setup.latency_substeps)
+        # The angle after each of the last ``substeps`` substeps, and the one before them.
+        self._recent_angles = deque([self.body.angle] * (setup.substeps + 1), maxlen=setup.substeps + 1)
+
+    def advance(self, command: float, substeps: int) -> None:
+        """Run ``substeps`` substeps with ``command`` (A) latched by the host."""
+        setup, body, space = self.setup, self.body, self.space
+        torque_constant, viscous = setup.model.torque_constant, setup.model.viscous_friction
+        coulomb, smoothing_speed = setup.coulomb_friction, setup.coulomb_smoothing_speed
+        in_flight, recent_angles, lag, substep_dt = (
+            self._in_flight,
+            self._recent_angles,
+            self._current_lag,
+            self.substep_dt,
+        )
+        current = self.current
+        for _ in range(substeps):
+            in_flight.append(command)
+            current += (in_flight.popleft() - current) * lag
             velocity = body.angular_velocity
             body.torque = (
                 torque_constant * current
@@ -209,7 +226,45 @@ def run_episode(setup: EpisodeSetup, params: Mapping[str, np.ndarray], rng: np.r
                 - coulomb * math.tanh(velocity / smoothing_speed)
             )
             space.step(substep_dt)
-    return Rollout(q=q, dq=dq, u=np.asarray(commands), cost=float(energy_cost(q, dq, model)))
+            recent_angles.append(body.angle)
+        self.current = current
+
+    def step(self, command: float) -> None:
+        """One control step with ``command`` (A) latched at its start."""
+        self.advance(command, self.setup.substeps)
+
+    def measure(self) -> tuple[float, float]:
+        """(angle, velocity) as the controller sees them now, in rad and rad/s."""
+        setup = self.setup
+        angle = self.body.angle
+        resolution = setup.encoder_resolution
+        measured_angle = float(resolution * np.rint(angle / resolution)) if resolution > 0 else angle
+        velocity = (angle - self._recent_angles[0]) / setup.model.dt
+        return measured_angle, velocity + setup.velocity_noise * self._rng.standard_normal()
+
+
+def run_episode(setup: EpisodeSetup, params: Mapping[str, np.ndarray], rng: np.random.Generator) -> Rollout:
+    """One episode of ``setup.steps`` measurements; ``u[t]`` is the command computed from measurement ``t``
+    (0 for ``t < HISTORY`` and in the last row), which reaches the motor after the latency and the lag."""
+    steps = setup.steps
+    plant = PendulumPlant(setup, rng)
+    q = np.empty(steps)
+    dq = np.empty(steps)
+    commands = [0.0] * steps
+    for t in range(steps):
+        q[t], dq[t] = plant.measure()
+        if t == steps - 1:
+            break
+        if t >= HISTORY:
+            recent = slice(t, t - HISTORY, -1)
+            commands[t] = float(policy(params, observation(q[recent], dq[recent]), smooth=setup.smooth))
+        plant.step(commands[t])
+    return Rollout(q=q, dq=dq, u=np.asarray(commands), cost=float(energy_cost(q, dq, setup.model)))
+
+
+def episode_noise_seed(seed: int, episode: int) -> np.random.SeedSequence:
+    """The seed of the velocity noise of episode ``episode`` (from 0) of a rig seeded with ``seed``."""
+    return np.random.SeedSequence(seed, spawn_key=(episode,))
 
 
 class _EpisodeTask(NamedTuple):
@@ -286,4 +341,4 @@ class RealityPendulum:
     def _next_noise_seeds(self, count: int) -> list[np.random.SeedSequence]:
         first = self.episodes_run
         self.episodes_run += count
-        return [np.random.SeedSequence(self.seed, spawn_key=(n,)) for n in range(first, first + count)]
+        return [episode_noise_seed(self.seed, n) for n in range(first, first + count)]

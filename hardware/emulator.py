@@ -1,0 +1,278 @@
+"""An emulated pendulum rig on a pseudo-terminal: the real serial code path without a rig.
+
+``Emulator`` opens a pty (``os.openpty``, raw mode), serves the rig protocol on it from a daemon
+thread with ``hardware.firmware.EmulatedFirmware`` (the pymunk reality pendulum), and injects the
+faults of ``hardware.faults``. Connect ``PendulumRig`` to ``emulator.path``. The emulator keeps the
+pty's device end open itself, so the host may close and reopen the port at will; it writes without
+blocking and drops what a full buffer cannot take, as a UART would.
+
+``ges-drs emulator [--lockstep] [--faults SPEC ...]`` calls ``run``: it prints the device path on the
+first line of stdout and serves until SIGINT or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+import select
+import signal
+import sys
+import threading
+import time
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from hardware.faults import FaultInjector, FaultSpec
+from hardware.firmware import EmulatedFirmware, FirmwareSettings
+from hardware.protocol import MAX_FIRMWARE_ID, PROTOCOL_VERSION
+from sims.reality.pendulum import EpisodeSetup
+
+# The longest the serving thread sleeps: it bounds how late physics, the watchdog and stop() run.
+POLL_S = 0.02
+READ_CHUNK = 4096
+
+
+@dataclass
+class EmulatorConfig:
+    """An emulated pendulum rig on a pseudo-terminal; prints the device path and serves until stopped."""
+
+    lockstep: bool = False
+    """Advance the physics one control step per COMMAND (fast, exact training) instead of in real time."""
+    faults: tuple[str, ...] = ()
+    """Faults to inject, each KIND:p=P and/or KIND:after=N[,seconds=S]; KIND is one of: drop,
+    corrupt, delay, duplicate, garbage, stuck, disconnect, fault (hardware.faults). Example:
+    drop:p=0.01 disconnect:after=300,seconds=1."""
+    gap: float = 1.0
+    """Distance of the plant from the simulator's model, in [0, 2] (sims.reality.pendulum)."""
+    seed: int = 0
+    """Seed of the velocity noise (episode k after the k-th RESET, as RealityPendulum's) and the faults."""
+    max_current: float = 3.0
+    """The device's current limit, A: it clamps every COMMAND to it."""
+    link: str = ""
+    """Keep a symlink at this path to the current pty; it follows the pty across disconnect faults."""
+    reset_seconds: float = 0.0
+    """How long a RESET takes in real time (RESETTING meanwhile); lockstep resets are instant."""
+    protocol_version: int = PROTOCOL_VERSION
+    """The protocol version HELLO_ACK reports (another value emulates incompatible firmware)."""
+    firmware_id: str = "ges-drs emulator"
+    """The firmware id HELLO_ACK reports (at most 32 bytes of UTF-8)."""
+
+    def __post_init__(self) -> None:
+        self.faults = tuple(self.faults)
+        self.fault_specs()
+        self.plant_setup()
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if not self.max_current > 0:
+            raise ValueError(f"max_current must be > 0 A, got {self.max_current!r}")
+        if not self.reset_seconds >= 0:
+            raise ValueError(f"reset_seconds must be >= 0, got {self.reset_seconds!r}")
+        if not 0 <= self.protocol_version <= 0xFFFF:
+            raise ValueError(f"protocol_version must be in [0, 65535], got {self.protocol_version!r}")
+        if len(self.firmware_id.encode("utf-8")) > MAX_FIRMWARE_ID:
+            raise ValueError(
+                f"firmware_id must be at most {MAX_FIRMWARE_ID} bytes of UTF-8, got {self.firmware_id!r}"
+            )
+
+    def fault_specs(self) -> tuple[FaultSpec, ...]:
+        return tuple(FaultSpec.parse(text) for text in self.faults)
+
+    def plant_setup(self) -> EpisodeSetup:
+        return EpisodeSetup.at_gap(self.gap)
+
+    def firmware_settings(self) -> FirmwareSettings:
+        return FirmwareSettings(
+            setup=self.plant_setup(),
+            seed=self.seed,
+            lockstep=self.lockstep,
+            max_current=self.max_current,
+            reset_seconds=self.reset_seconds,
+            protocol_version=self.protocol_version,
+            firmware_id=self.firmware_id,
+        )
+
+
+class Emulator:
+    """The emulated rig: ``start()`` (or ``with``) serves it, ``stop()`` ends the thread and the pty."""
+
+    def __init__(
+        self, config: EmulatorConfig | None = None, *, announce: Callable[[str], None] | None = None
+    ):
+        self.config = config or EmulatorConfig()
+        link = self.config.link
+        if link and os.path.lexists(link) and not os.path.islink(link):
+            raise ValueError(f"link {link!r} exists and is not a symlink; refusing to replace it")
+        self.firmware = EmulatedFirmware(self.config.firmware_settings(), time.monotonic())
+        self.faults = FaultInjector(self.config.fault_specs(), self.config.seed)
+        self.error: BaseException | None = None  # what stopped the serving thread, if it crashed
+        self.dropped_bytes = 0  # replies a full pty buffer could not take
+        self.connected = threading.Event()  # set while the pty exists
+        self._announce = announce
+        self._controller: int | None = None
+        self._device: int | None = None
+        self.device_path = ""
+        self._reappear_at = 0.0
+        self._outbox: list[tuple[float, int, bytes]] = []  # (send time, order, bytes), a heap
+        self._queued = 0
+        self._stopping = threading.Event()
+        self._wake_read, self._wake_write = os.pipe()
+        self._thread = threading.Thread(target=self._serve, name="rig-emulator", daemon=True)
+        self._open_pty()
+
+    @property
+    def path(self) -> str:
+        """Where to connect: the symlink when one is configured, else the pty's device path."""
+        return self.config.link or self.device_path
+
+    @property
+    def serving(self) -> bool:
+        """Whether the serving thread runs."""
+        return self._thread.is_alive()
+
+    def start(self) -> Emulator:
+        """Start serving; a second call does nothing, so ``with emulator.start()`` works too."""
+        if self._stopping.is_set():
+            raise RuntimeError("a stopped emulator cannot be started again; create a new one")
+        if self._thread.ident is None:
+            self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop serving, close the pty and remove the symlink; idempotent."""
+        self._stopping.set()
+        if self._wake_write >= 0:
+            os.write(self._wake_write, b"\0")
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        self._close_pty()
+        if self._wake_read >= 0:
+            os.close(self._wake_read)
+            os.close(self._wake_write)
+            self._wake_read = self._wake_write = -1
+
+    def __enter__(self) -> Emulator:
+        return self.start()
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    def _serve(self) -> None:
+        try:
+            while not self._stopping.is_set():
+                self._serve_once()
+        except BaseException as error:  # a crash must be visible to the tests and the CLI, not lost
+            self.error = error
+            print(f"rig emulator stopped: {error!r}", file=sys.stderr)
+
+    def _serve_once(self) -> None:
+        now = time.monotonic()
+        if self._controller is None and now >= self._reappear_at:
+            self._open_pty()
+        timeout = POLL_S
+        if self._outbox:
+            timeout = min(timeout, max(0.0, self._outbox[0][0] - now))
+        if self._controller is None:
+            timeout = min(timeout, max(0.0, self._reappear_at - now))
+        watched = [self._wake_read] + ([self._controller] if self._controller is not None else [])
+        readable, _, _ = select.select(watched, [], [], timeout)
+        now = time.monotonic()
+        if self._wake_read in readable:
+            os.read(self._wake_read, 64)
+        received = b""
+        if self._controller is not None and self._controller in readable:
+            try:
+                received = os.read(self._controller, READ_CHUNK)
+            except OSError:
+                received = b""  # no device end open: nothing to read (cannot happen while we hold one)
+        self.firmware.advance_to(now)
+        for reply in self.firmware.receive(received, now):
+            self._emit(reply, now)
+        self._send_due(now)
+
+    def _emit(self, reply: bytes, now: float) -> None:
+        """Send one reply through the fault injector."""
+        if self._controller is None:
+            return
+        faults = self.faults.faults_for_next_reply()
+        if "stuck" in faults:
+            self.firmware.freeze_sensor()
+        if "fault" in faults:
+            self.firmware.raise_fault()
+        if "disconnect" in faults:
+            self._disconnect(now, faults["disconnect"].duration_s)
+            return
+        if "drop" in faults:
+            return
+        data = self.faults.corrupt(reply) if "corrupt" in faults else reply
+        if "garbage" in faults:
+            data = self.faults.garbage() + data
+        if "duplicate" in faults:
+            data += data
+        send_at = now + faults["delay"].duration_s if "delay" in faults else now
+        self._queued += 1
+        heapq.heappush(self._outbox, (send_at, self._queued, data))
+
+    def _send_due(self, now: float) -> None:
+        while self._outbox and self._outbox[0][0] <= now:
+            _, _, data = heapq.heappop(self._outbox)
+            if self._controller is None:
+                continue
+            try:
+                written = os.write(self._controller, data)
+            except BlockingIOError:
+                written = 0
+            except OSError:
+                continue  # the pty is going away; the frame is lost like any on an unplugged cable
+            self.dropped_bytes += len(data) - written
+
+    def _open_pty(self) -> None:
+        controller, device = os.openpty()
+        tty.setraw(device)  # no echo, no line editing, no newline translation: 8-bit clean
+        os.set_blocking(controller, False)
+        self._controller, self._device = controller, device
+        self.device_path = os.ttyname(device)
+        if self.config.link:
+            staging = f"{self.config.link}.{os.getpid()}.tmp"
+            os.symlink(self.device_path, staging)
+            os.replace(staging, self.config.link)  # atomic: a host never sees a missing or half-made link
+        self.connected.set()
+        if self._announce is not None:
+            self._announce(self.device_path)
+
+    def _disconnect(self, now: float, seconds: float) -> None:
+        self._close_pty()
+        self._outbox.clear()
+        self._reappear_at = now + seconds
+
+    def _close_pty(self) -> None:
+        self.connected.clear()
+        for fd in (self._controller, self._device):
+            if fd is not None:
+                os.close(fd)
+        self._controller = self._device = None
+        if self.config.link and os.path.islink(self.config.link):
+            os.unlink(self.config.link)
+
+
+def run(config: EmulatorConfig) -> int:
+    """Serve an emulated rig until SIGINT or SIGTERM; the first line of stdout is the device path."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    faults = ", ".join(config.faults) or "none"
+    mode = "lockstep" if config.lockstep else "real time"
+    try:
+        with Emulator(config, announce=lambda path: print(path, flush=True)) as emulator:
+            print(
+                f"ges-drs emulator: {mode} pendulum rig, gap {config.gap:g}, seed {config.seed}, "
+                f"faults: {faults}; connect to {emulator.path}; Ctrl-C stops it",
+                file=sys.stderr,
+                flush=True,
+            )
+            while not stop.wait(0.2):
+                if emulator.error is not None:
+                    return 1
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
