@@ -22,7 +22,7 @@ from sims.reality.pendulum import GAP_RANGE
 
 Env = Literal["pendulum", "mass-spring"]
 Algo = Literal["guided", "vanilla", "cma", "gd"]
-Backend = Literal["drs", "reality"]
+Backend = Literal["drs", "reality", "hardware"]
 RobotName = Literal["robotA", "robotB", "robotC", "robotD"]
 OptimizerName = Literal["sgd", "adam", "rmsprop", "adagrad", "fromage"]
 SurrogateKind = Literal["gradient", "shooting"]
@@ -45,8 +45,10 @@ class TrainConfig:
     algo: Algo = "guided"
     """guided: Guided-ES with DRS surrogates; vanilla: Vanilla-ES; cma: CMA-ES; gd: descent on the DRS."""
     backend: Backend | None = None
-    """Where candidates are evaluated: drs or reality (default: reality for the pendulum, the naive-contact
-    DRS for mass-spring, as in the paper)."""
+    """Where candidates are evaluated: drs, reality, or hardware (the pendulum rig over a serial port)
+    (default: reality for the pendulum, the naive-contact DRS for mass-spring, as in the paper)."""
+    port: str | None = None
+    """Hardware backend: the rig's serial port or pyserial URL (default: start the built-in emulator)."""
     toi: bool = False
     """Mass-spring surrogates from the DRS with the time-of-impact contact fix (else the naive contact)."""
     alpha: float = 0.5
@@ -168,4 +170,8 @@ def _require_literal(config: TrainConfig) -> None:
                 f"--{name} = {getattr(config, name)!r} is invalid: must be one of {', '.join(valid)}"
             )
     if config.backend is not None and config.backend not in Backend.__args__:
-        raise ValueError(f"--backend = {config.backend!r} is invalid: must be one of drs, reality")
+        raise ValueError(
+            f"--backend = {config.backend!r} is invalid: must be one of {', '.join(Backend.__args__)}"
+        )
+    if config.backend == "hardware" and config.env != "pendulum":
+        raise ValueError(f"--backend = 'hardware' is invalid for --env {config.env}: the rig is a pendulum")

@@ -18,6 +18,8 @@ from sims import mass_spring, pendulum
 from sims.reality.mass_spring import RealityMassSpring
 from sims.reality.pendulum import RealityPendulum
 
+EMULATOR_VELOCITY_LIMIT = 200.0  # rad/s
+
 
 class Backend(Protocol):
     """Evaluates flat policies: ``evaluate(thetas (B, n)) -> costs (B,)``, NaN where an episode failed."""
@@ -69,6 +71,58 @@ class RealityBackend:
         self.model.close()
 
 
+@dataclass
+class HardwareBackend:
+    """Episodes on the pendulum rig over its serial port, or on the built-in emulator (lockstep, with the
+    reality model's physics) when no port is given: the real serial code path either way.
+
+    An episode the rig aborts for safety (velocity limit, fault flags) scores NaN, so its antithetic pair
+    leaves the estimate; a connection or protocol failure raises ``hardware.RigError`` and the iteration
+    changes nothing.
+    """
+
+    name: str
+    rig: object
+    emulator: object | None = None
+    episodes_run: int = 0
+
+    @classmethod
+    def open(cls, config: TrainConfig) -> HardwareBackend:
+        from hardware import Emulator, EmulatorConfig, PendulumRig
+
+        if config.port is not None:
+            return cls(f"hardware ({config.port})", PendulumRig(config.port, handle_sigint=False))
+        emulator = Emulator(EmulatorConfig(lockstep=True, gap=config.gap, seed=config.seed)).start()
+        try:
+            # The emulated pendulum has no bearings to protect: a random policy that spins it fast is
+            # scored like the reality model scores it, not aborted.
+            rig = PendulumRig(emulator.path, velocity_limit=EMULATOR_VELOCITY_LIMIT, handle_sigint=False)
+        except Exception:
+            emulator.stop()
+            raise
+        return cls("hardware (emulator)", rig, emulator)
+
+    def evaluate(self, thetas: np.ndarray) -> np.ndarray:
+        from hardware import RigSafetyError
+
+        costs = np.empty(len(thetas))
+        for row, theta in enumerate(np.asarray(thetas, dtype=np.float64)):
+            try:
+                costs[row] = self.rig.run_episode(theta).cost
+            except RigSafetyError:
+                self.rig.clear()
+                costs[row] = np.nan
+            self.episodes_run += 1
+        return costs
+
+    def close(self) -> None:
+        try:
+            self.rig.close()
+        finally:
+            if self.emulator is not None:
+                self.emulator.stop()
+
+
 @dataclass(frozen=True)
 class Task:
     """A policy search problem: ``theta0`` and the DRS cost ``drs_cost(theta, toi)`` of a flat vector."""
@@ -91,6 +145,8 @@ class Task:
         kind = config.evaluation_backend
         if kind == "drs":
             return DrsBackend(f"drs ({self.label})", _population_cost(self))
+        if kind == "hardware":
+            return HardwareBackend.open(config)
         if self.env == "pendulum":
             return RealityBackend("reality", RealityPendulum(gap=config.gap, seed=config.seed))
         return RealityBackend("reality", RealityMassSpring(self.robot))

@@ -164,7 +164,7 @@ class Trainer:
             raise ConfigError(f"changing {', '.join(changed)} starts a new run; this trainer keeps its own")
         if config.strategy_hyper() != self.strategy.hyper:
             self.strategy = self.strategy.with_hyper(**dataclasses.asdict(config.strategy_hyper()))
-        backend_fields = ("backend", "gap")
+        backend_fields = ("backend", "gap", "port")
         if any(getattr(config, name) != getattr(self.config, name) for name in backend_fields):
             backend = self.task.backend(config)
             self.backend.close()
