@@ -27,6 +27,7 @@ from app.config import Env, RobotName
 from app.errors import ConfigError
 from benchmarks.timing import markdown_table
 
+# Debian's Chromium headless, WebGL in software, no background traffic; the browser tests use it too.
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--enable-unsafe-swiftshader",

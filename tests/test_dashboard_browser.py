@@ -24,17 +24,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from benchmarks.dashboard import CHROMIUM_ARGS
+
 CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--enable-unsafe-swiftshader",
-    "--use-angle=swiftshader",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 START_S = 120.0  # import JAX and viser, compile the first iteration
 ROWS_S = 45.0  # a change must show in the log within a few iterations (~1 s each beside the browser)
 
