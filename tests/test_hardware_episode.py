@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
+from support import wait_for
 
 from hardware import Emulator, EmulatorConfig, PendulumRig, RigSafetyError
 from hardware.episode import SETTLE_WAIT_S
@@ -16,15 +16,6 @@ from sims.reality.pendulum import RealityPendulum
 
 pytestmark = pytest.mark.timeout(60)
 MGL = 0.125 * 9.8 * 0.155
-
-
-def wait_for(condition, timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def random_theta(seed: int) -> np.ndarray:
@@ -137,7 +128,7 @@ def test_a_stuck_sensor_aborts_the_episode_and_estops():
     with emulator, rig:
         with pytest.raises(RigSafetyError, match=r"unchanged for 25 steps .* the sensor looks stuck"):
             rig.run_episode(random_theta(6))
-        assert wait_for(lambda: emulator.firmware.estop_latched)
+        assert wait_for(lambda: emulator.firmware.estop_latched, timeout=2.0)
 
 
 def test_a_device_fault_aborts_the_episode_until_cleared():

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import serial
+from support import wait_for
 
 from hardware import (
     Emulator,
@@ -65,15 +66,6 @@ def realtime():
     with Emulator(EmulatorConfig(seed=3)) as emulator:
         yield emulator
     assert emulator.error is None
-
-
-def wait_for(condition, timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def test_handshake_reports_the_device_and_clears_the_estop(lockstep):
@@ -243,7 +235,7 @@ def test_an_aborted_episode_estops_and_further_episodes_wait_for_clear(lockstep)
         with pytest.raises(RigSafetyError, match=r"velocity .* exceeds the limit of 0.5 rad/s") as raised:
             rig.run_episode(saturating_policy())
         assert raised.value.estop_outcome == "e-stop sent"
-        assert wait_for(lambda: lockstep.firmware.estop_latched)
+        assert wait_for(lambda: lockstep.firmware.estop_latched, timeout=3.0)
         with pytest.raises(RigSafetyError, match="e-stop is latched"):
             rig.run_episode(random_theta(2))
         rig.clear()
@@ -284,7 +276,7 @@ def test_the_estop_is_sent_at_interpreter_exit_and_on_sigint(lockstep):
         lockstep.path,
     )
     assert at_exit.returncode == 0, at_exit.stderr
-    assert wait_for(lambda: lockstep.firmware.estops == 1)
+    assert wait_for(lambda: lockstep.firmware.estops == 1, timeout=3.0)
     on_sigint = run_script(
         """
         import os, signal, sys, time
@@ -301,7 +293,7 @@ def test_the_estop_is_sent_at_interpreter_exit_and_on_sigint(lockstep):
         lockstep.path,
     )
     assert on_sigint.returncode == 3 and "interrupted" in on_sigint.stdout, on_sigint.stderr
-    assert wait_for(lambda: lockstep.firmware.estops == 2)
+    assert wait_for(lambda: lockstep.firmware.estops == 2, timeout=3.0)
 
 
 def test_spy_urls_log_the_traffic(lockstep, tmp_path):
