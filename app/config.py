@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from app.errors import ConfigError
+from app.errors import ConfigError, flag
 from optimizers import (
     CMAESHyper,
     GradientDescentHyper,
@@ -90,10 +90,10 @@ class TrainConfig:
 
     def _validate(self) -> None:
         require_unit_interval("--alpha", self.alpha)
-        for flag in ("sigma", "beta", "lr", "sim_lr"):
-            require_positive(f"--{flag.replace('_', '-')}", getattr(self, flag))
-        for flag in ("pairs", "k", "sim_steps"):
-            require_count(f"--{flag.replace('_', '-')}", getattr(self, flag))
+        for name in ("sigma", "beta", "lr", "sim_lr"):
+            require_positive(flag(name), getattr(self, name))
+        for name in ("pairs", "k", "sim_steps"):
+            require_count(flag(name), getattr(self, name))
         require_count("--iterations", self.iterations, minimum=0)
         if self.episodes_budget is not None:
             require_count("--episodes-budget", self.episodes_budget)

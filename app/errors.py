@@ -8,3 +8,8 @@ class ConfigError(Exception):
     Deliberately not a ``ValueError``: tyro would catch that and print it truncated inside a box, where
     ``ges-drs`` prints it as one line and exits with 2.
     """
+
+
+def flag(field_name: str) -> str:
+    """The command-line flag of a config field, as tyro spells it: ``sim_lr`` -> ``--sim-lr``."""
+    return "--" + field_name.replace("_", "-")

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from app.config import TrainConfig
+from app.errors import flag
 from app.progress import Progress
 from app.run_dir import RunError
 
@@ -46,9 +47,7 @@ def _open_trainer(command: TrainCommand):
         if field.name not in RESUME_OVERRIDES and getattr(config, field.name) != getattr(defaults, field.name)
     ]
     if ignored or command.out is not None:
-        flags = ", ".join(
-            f"--{name.replace('_', '-')}" for name in [*ignored, *(["out"] if command.out else [])]
-        )
+        flags = ", ".join(flag(name) for name in [*ignored, *(["out"] if command.out else [])])
         raise RunError(f"{flags} cannot be combined with --resume: the run keeps its own settings")
     trainer = Trainer.resume(command.resume)
     # Run control, not a training setting: no new config version, so the log reads as one run.

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from app.errors import ConfigError
+from app.errors import ConfigError, flag
 from benchmarks.timing import Timing, markdown_table, time_call
 
 
@@ -37,7 +37,7 @@ class SimsBenchmark:
     def __post_init__(self) -> None:
         for name in ("repeats", "host_devices", "reality_episodes"):
             if getattr(self, name) < 1:
-                raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+                raise ConfigError(f"{flag(name)} must be >= 1, got {getattr(self, name)}")
         if not self.populations or min(self.populations) < 1:
             raise ConfigError(f"--populations must be sizes >= 1, got {self.populations}")
 

@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from app.errors import ConfigError
+from app.errors import ConfigError, flag
 from benchmarks.timing import markdown_table
 
 
@@ -35,7 +35,7 @@ class TrainerBenchmark:
     def __post_init__(self) -> None:
         for name in ("iterations", "pairs", "sim_steps", "rounds"):
             if getattr(self, name) < 1:
-                raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+                raise ConfigError(f"{flag(name)} must be >= 1, got {getattr(self, name)}")
 
 
 def _bare_loop(trainer, iterations: int) -> float:
