@@ -13,8 +13,9 @@ HINTS: dict[str, str] = {
     "episode counter stops and resumes.",
     "Pause": "Stop after the iteration in flight (it is still recorded). Try this: pause, change α, "
     "press Step: the events box shows the change at that iteration.",
-    "Step": "Run exactly one iteration (2P + 1 episodes), then pause. Try this: press it a few times and "
-    "watch the cost curve grow one point at a time.",
+    "Step": "Run exactly one iteration (2P + 1 episodes), then pause; the scene then also draws the 2P "
+    "perturbed policies θ ± ε the iteration tried, as thin lines (green: cheaper than the centroid, red: "
+    "dearer). Try this: press it a few times and watch the cost curve grow one point at a time.",
     "Reset": "Start a new run from the initial policy θ0 with the current settings; earlier curves stay "
     "in the plot for comparison. Try this: set α = 1, Reset, and compare with the Guided-ES curve.",
     "Race": "Guided-ES, Vanilla-ES and CMA-ES side by side from the same θ0, each at its tuned settings, "

@@ -1,5 +1,6 @@
 """The pendulum rig in the 3D scene: base, motor, rod and bob at the rig's dimensions, the tip's fading trail,
-the energy target, an energy gauge, and the motor's torque as an arrow; or the race's three pendulums.
+the energy target, an energy gauge, and the motor's torque as an arrow; after Step, the iteration's perturbed
+policies as faint rods (``candidate_drawing``); or the race's three pendulums.
 
 The gauge is drawn where the energy puts it: its top is the height the bob would reach at rest with the
 energy it has now (h = l·E / (m·g·l_com), measured from the pivot, E = 0 at rest at the horizontal), so
@@ -16,6 +17,7 @@ import numpy as np
 import viser
 
 from app.dashboard.camera import side_view
+from app.dashboard.candidate_drawing import CandidateGhosts, candidates_caption
 from app.dashboard.robot_drawing import caption, leg_caption
 from app.dashboard.rollouts import LegReplay, Replay, ReplayPair
 from sims.pendulum_model import DEFAULT_MODEL, energy
@@ -26,6 +28,7 @@ ROD_LENGTH = 2 * DEFAULT_MODEL.com_distance
 REACH = ROD_LENGTH + 0.06
 TRAIL_STEPS = 40  # 0.4 s of the tip's path at the pendulum's 10 ms step
 GHOST_DEPTH = 0.09  # the ghost swings this far behind the solid one, over the same pivot
+CANDIDATE_DEPTH = 0.045  # the step's perturbed policies swing between the two
 BACKGROUND = np.array([245, 245, 245])
 TRAIL_COLOR = np.array([240, 120, 20])
 TARGET_COLOR = (30, 160, 60)
@@ -40,6 +43,14 @@ RACE_SPACING = 0.7
 def _about_y(angle: float) -> np.ndarray:
     """wxyz of a rotation by ``angle`` about +y."""
     return np.array([math.cos(angle / 2), 0.0, math.sin(angle / 2), 0.0])
+
+
+def candidate_rod(replay: Replay, step: int) -> np.ndarray:
+    """(1, 2, 3): a perturbed policy's rod at ``step``, pivot to tip, between the solid and the ghost."""
+    q = float(replay.angles[step])
+    pivot = np.array([0.0, CANDIDATE_DEPTH, PIVOT_HEIGHT])
+    tip = pivot + ROD_LENGTH * np.array([np.cos(q), 0.0, np.sin(q)])
+    return np.stack([pivot, tip])[None]
 
 
 def bob_height(q: float, dq: float) -> float:
@@ -159,8 +170,9 @@ class PendulumDrawing:
             role: scene.add_label(
                 f"/pendulum/{role}_caption", "", position=(-REACH, 0, bottom - height), anchor="top-left"
             )
-            for role, height in (("solid", 0.05), ("ghost", 0.09))
+            for role, height in (("solid", 0.05), ("ghost", 0.09), ("candidates", 0.13))
         }
+        self.candidates = CandidateGhosts(scene, "/pendulum/candidates", candidate_rod)
         segments = np.zeros((TRAIL_STEPS - 1, 2, 3))
         self.trail = scene.add_line_segments("/pendulum/trail", segments, TRAIL_COLOR, thickness=0.005)
         self.camera = side_view(
@@ -178,12 +190,14 @@ class PendulumDrawing:
         top = PIVOT_HEIGHT + bob_height(float(solid.angles[frame]), float(solid.velocities[frame]))
         self.gauge.points = np.array([[[GAUGE_X, -0.01, bottom], [GAUGE_X, -0.01, max(bottom, top)]]])
         self._draw_trail(solid.angles, frame)
+        self.candidates.draw(pair, frame)
         self.rig.ghost.visible = pair.ghost is not None
         if pair.ghost is not None:
             self.rig.ghost.wxyz = _about_y(-float(pair.ghost.angles[frame % pair.ghost.steps]))
         if labels_changed:
             self.captions["solid"].text = caption(solid, "solid")
             self.captions["ghost"].text = caption(pair.ghost, "ghost") if pair.ghost is not None else ""
+            self.captions["candidates"].text = candidates_caption(pair)
 
     def _draw_trail(self, angles: np.ndarray, frame: int) -> None:
         recent = angles[max(0, frame - TRAIL_STEPS + 1) : frame + 1]

@@ -123,7 +123,7 @@ class PublishedState:
             if run.trainer.backend is not self._rig_backend:
                 self._describe_rig(run.trainer.backend)
             self._note_changes(run, record, run.trainer.config)
-            self._policies = (run.policy(),)
+            self._policies = (run.policy(stepped=not self._running),)
         self._status = self._status_of(
             run, "training" if self._running else "paused", self._describe_running()
         )

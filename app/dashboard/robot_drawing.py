@@ -1,5 +1,6 @@
 """The mass-spring robots in the 3D scene: masses, springs coloured by actuation, a floor with distance marks,
-the goal, and the ghost lane; one robot followed by the camera, or a race's robots in three lanes.
+the goal, and the ghost lane (after Step, the iteration's perturbed policies as faint springs in a lane of
+their own, ``candidate_drawing``); one robot followed by the camera, or a race's robots in three lanes.
 
 Following moves the world, not the camera: the robot's (smoothed) centre is drawn at ``ANCHOR_X`` and the
 floor, its marks and the goal slide past, so each browser's camera stays where its user put it and
@@ -14,6 +15,7 @@ import numpy as np
 import viser
 
 from app.dashboard.camera import side_view
+from app.dashboard.candidate_drawing import CandidateGhosts, candidates_caption
 from app.dashboard.meshes import icosphere
 from app.dashboard.rollouts import LegReplay, Replay, ReplayPair
 from sims.robots import GOAL, GROUND_HEIGHT, get_robot
@@ -22,6 +24,7 @@ EXTENDING, CONTRACTING, PASSIVE = np.array([220, 40, 40]), np.array([40, 90, 230
 BACKGROUND = np.array([245, 245, 245])
 MASS_RADIUS = 0.009
 GHOST_LANE = 0.22  # the ghost walks in a lane of its own behind the solid robot
+CANDIDATE_LANE = 0.11  # after Step, the iteration's perturbed policies walk between the two
 RACE_LANE = 0.25  # distance between the race's lanes
 ANCHOR_X = 0.0  # where the followed robot's centre is drawn
 ROBOT_FRACTION = 0.3  # of the view's width: "about a third" (0.25 at least)
@@ -42,6 +45,11 @@ def spring_colors(stretch: np.ndarray, faded: bool) -> np.ndarray:
     if faded:
         colors = colors + (BACKGROUND - colors) * 0.55
     return np.repeat(colors.astype(np.uint8)[:, None], 2, axis=1)
+
+
+def _springs(points_3d: np.ndarray, anchors) -> np.ndarray:
+    """(n_springs, 2, 3): each spring's two ends."""
+    return np.stack([points_3d[anchors[0]], points_3d[anchors[1]]], axis=1)
 
 
 def to_3d(points: np.ndarray, depth: float = 0.0) -> np.ndarray:
@@ -72,7 +80,7 @@ class Lane:
         )
 
     def _segments(self, points_3d: np.ndarray) -> np.ndarray:
-        return np.stack([points_3d[self.anchors[0]], points_3d[self.anchors[1]]], axis=1)
+        return _springs(points_3d, self.anchors)
 
     def draw(self, replay: Replay | None, frame: int) -> np.ndarray | None:
         """Show ``replay`` at ``frame``; the points drawn, in the lane's frame (None when hidden)."""
@@ -141,8 +149,18 @@ class RobotDrawing:
             role: scene.add_label(
                 f"/robot/{role}_caption", "", position=(ANCHOR_X - 0.11, depth, height), anchor="bottom-left"
             )
-            for role, depth, height in (("solid", 0.0, 0.36), ("ghost", GHOST_LANE, 0.42))
+            for role, depth, height in (
+                ("solid", 0.0, 0.36),
+                ("ghost", GHOST_LANE, 0.42),
+                ("candidates", CANDIDATE_LANE, 0.39),
+            )
         }
+        anchors = get_robot(robot_name).anchors
+        self.candidates = CandidateGhosts(
+            scene,
+            "/robot/world/candidates",
+            lambda replay, step: _springs(to_3d(replay.points[step], CANDIDATE_LANE), anchors),
+        )
         # The goal lies beyond the view for most of an episode: this says how far, at the view's right.
         self.goal_ahead = scene.add_label(
             "/robot/goal_ahead", "", position=(ANCHOR_X + 0.14, 0.0, 0.3), anchor="bottom-right"
@@ -164,6 +182,7 @@ class RobotDrawing:
         points = self.solid.draw(pair.solid, frame)
         self.drawn_points = points + np.array([shift, 0.0, 0.0])
         self.ghost.draw(pair.ghost, frame)
+        self.candidates.draw(pair, frame)
         ahead = GOAL[0] - float(pair.solid.follow[frame])
         text = f"goal (x = {GOAL[0]:g} m) {ahead:.1f} m ahead →" if ahead > 0.2 else ""
         if text != self._goal_text:
@@ -171,6 +190,7 @@ class RobotDrawing:
         if labels_changed:
             self.captions["solid"].text = caption(pair.solid, "solid")
             self.captions["ghost"].text = caption(pair.ghost, "ghost") if pair.ghost is not None else ""
+            self.captions["candidates"].text = candidates_caption(pair)
 
     def remove(self) -> None:
         self.root.remove()

@@ -6,6 +6,10 @@ trainer evaluates with (naive, as in the paper); drawn as the ghost it uses the 
 one the surrogates come from. Reality rollouts run on the worker's own models with their own noise, never
 on the trainer's backend, whose episode counter decides the training noise.
 
+After Step (the run paused), the 2P policies the iteration evaluated (θ ± ε_i) are rolled out too, on
+the evaluation backend's model, and drawn as faint ghosts: the pair is published first, the candidates
+follow once their rollouts are done (a fraction of a second on the pendulum, about a second on robotB).
+
 During a race every leg's centroid is drawn (``latest_race``), one rollout at a time, round robin, at
 the rate of one rollout pair outside a race; ghosts are not drawn then. The thread runs at a lower CPU
 priority than the trainer where the system allows it (Linux: a nice value per thread), and the first
@@ -18,7 +22,7 @@ import contextlib
 import os
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import jax.numpy as jnp
 import numpy as np
@@ -72,6 +76,10 @@ class ReplayPair:
     iterations_done: int
     solid: Replay
     ghost: Replay | None
+    # After Step: the policies the iteration evaluated around the centroid before it, on the solid's model;
+    # ``antithetic``: paired as θ+ε_1..θ+ε_P, θ−ε_1..θ−ε_P (the ES), else independent samples (CMA-ES).
+    candidates: tuple[Replay, ...] = ()
+    antithetic: bool = True
 
 
 @dataclass(frozen=True)
@@ -203,7 +211,8 @@ class ReplayWorker:
         return time.monotonic() - first >= FIRST_ROLLOUT_WAIT_S
 
     def _single_tick(self, policy: Policy, state: dict) -> bool:
-        wanted = (policy.run, policy.iterations_done, self.overlay.is_set())
+        with_candidates = policy.stepped and policy.candidates is not None
+        wanted = (policy.run, policy.iterations_done, self.overlay.is_set(), with_candidates)
         if self._race_runs:  # a race ended: back to the current run's replay, even if it did not move
             with self._lock:
                 self._race_runs = ()
@@ -213,6 +222,15 @@ class ReplayWorker:
         pair = self._pair(policy, with_ghost=wanted[2])
         with self._lock:
             self._latest, self._race_runs = pair, ()
+        if with_candidates:
+            config = policy.config
+            candidates = tuple(
+                self._rollout(config, theta, config.evaluation_backend, as_ghost=False)
+                for theta in policy.candidates
+            )
+            with self._lock:
+                if self._latest is pair:  # nothing newer came meanwhile
+                    self._latest = replace(pair, candidates=candidates, antithetic=config.algo != "cma")
         return True
 
     def _race_tick(self, policies: tuple[Policy, ...]) -> bool:
@@ -228,7 +246,7 @@ class ReplayWorker:
         policy = min(
             stale, key=lambda p: (p.run in self._legs, self._legs.get(p.run, (0,))[0] - p.iterations_done)
         )
-        replay = self._rollout(policy, policy.config.evaluation_backend, as_ghost=False)
+        replay = self._rollout(policy.config, policy.theta, policy.config.evaluation_backend, as_ghost=False)
         leg = LegReplay(policy.config.algo, policy.label.removeprefix("race: "), replay)
         with self._lock:
             self._legs[policy.run] = (policy.iterations_done, leg)
@@ -236,14 +254,15 @@ class ReplayWorker:
 
     def _pair(self, policy: Policy, *, with_ghost: bool) -> ReplayPair:
         evaluated_on = policy.config.evaluation_backend
-        solid = self._rollout(policy, evaluated_on, as_ghost=False)
+        config, theta = policy.config, policy.theta
+        solid = self._rollout(config, theta, evaluated_on, as_ghost=False)
         ghost = None
         if with_ghost:
-            ghost = self._rollout(policy, "reality" if evaluated_on == "drs" else "drs", as_ghost=True)
+            ghost = self._rollout(config, theta, "reality" if evaluated_on == "drs" else "drs", as_ghost=True)
         return ReplayPair(policy.run, policy.iterations_done, solid, ghost)
 
-    def _rollout(self, policy: Policy, model: str, *, as_ghost: bool) -> Replay:
-        config, theta = policy.config, np.asarray(policy.theta)
+    def _rollout(self, config: TrainConfig, theta: np.ndarray, model: str, *, as_ghost: bool) -> Replay:
+        theta = np.asarray(theta)
         if config.env == "pendulum":
             return self._pendulum_rollout(config, theta, model)
         robot = get_robot(config.robot)

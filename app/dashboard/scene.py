@@ -18,6 +18,7 @@ import viser
 
 from app.config import TrainConfig
 from app.dashboard.camera import DEFAULT_ASPECT, CameraPose, side_view
+from app.dashboard.candidate_drawing import CHEAPER, DEARER
 from app.dashboard.pendulum_drawing import (
     TARGET_COLOR,
     TORQUE_COLOR,
@@ -56,12 +57,17 @@ def scene_legend(config: TrainConfig, *, overlay: bool, racers: tuple[str, ...] 
     ghost = (
         f"ghost (faint, behind): the same policy on {ghost_model}" if overlay else "tick overlay for a ghost"
     )
+    stepped = (
+        f"after Step, thin lines: the 2P perturbed policies θ ± ε, {_swatch(CHEAPER, 'cheaper')} or "
+        f"{_swatch(DEARER, 'dearer')} than the centroid"
+    )
     if config.env == "pendulum":
         parts = [
             _swatch(TARGET_COLOR, "target energy (at rest, horizontal)"),
             _swatch(TORQUE_COLOR, "energy now (bar, left) and motor torque (arc; full = ⅓ of gravity's)"),
             _swatch(TRAIL_COLOR, "the tip's last 0.4 s"),
             ghost,
+            stepped,
         ]
     else:
         parts = [
@@ -70,6 +76,7 @@ def scene_legend(config: TrainConfig, *, overlay: bool, racers: tuple[str, ...] 
             _swatch(PASSIVE, "passive"),
             "floor marks every 10 cm; the camera follows the robot",
             ghost,
+            stepped,
         ]
     return "**Scene** · " + " · ".join(parts)
 

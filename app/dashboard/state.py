@@ -52,6 +52,9 @@ class Policy:
     # The θs the iteration that made ``theta`` evaluated (Guided/Vanilla-ES: θ+ε_1..θ+ε_P, θ−ε_1..θ−ε_P, as
     # ``optimizers.plane`` orders its samples), for drawing them as ghosts; None before the first.
     candidates: np.ndarray | None = None
+    # Made by Step (the run paused): the scene then draws ``candidates`` as faint ghosts too (too many
+    # rollouts to keep up with while training runs).
+    stepped: bool = False
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ class ActiveRun:
     trainer: Trainer
     curve: runs.RunCurve
 
-    def policy(self, label: str = "") -> Policy:
+    def policy(self, label: str = "", *, stepped: bool = False) -> Policy:
         trainer = self.trainer
         return Policy(
             self.number,
@@ -41,6 +41,7 @@ class ActiveRun:
             trainer.config,
             label,
             trainer.last_candidates,
+            stepped,
         )
 
     def status(self) -> TrainerStatus:

@@ -206,3 +206,82 @@ def test_a_race_draws_its_three_legs_side_by_side_in_their_colours(tmp_path):
         assert wait_until(lambda: type(dashboard.scene.drawing) is PendulumDrawing)
     finally:
         dashboard.stop()
+
+
+def test_step_draws_the_iterations_perturbed_policies_as_faint_ghosts(tmp_path):
+    """After Step, the 2P candidates θ ± ε_i the iteration evaluated are rolled out and drawn as thin rods
+    at their own angles, the cheaper of each antithetic pair green; training again removes them."""
+    config = PENDULUM_GUIDED.replace(episodes_budget=10_000)
+    session = TrainingSession(config, tmp_path / "runs", autostart=False)
+    dashboard = Dashboard(session, port=0, gate=PresenterGate())
+    dashboard.start()
+    try:
+        session.wait_until(lambda snapshot: len(snapshot.runs) == 1, WAIT_S)
+        session.step()
+        assert wait_until(lambda: len(getattr(dashboard.replays.latest(), "candidates", ())) > 0)
+        pair = dashboard.replays.latest()
+        policy = session.latest_policy()
+        assert policy.stepped and pair.iterations_done == policy.iterations_done == 1
+        assert len(pair.candidates) == 2 * config.pairs == len(policy.candidates)
+        assert all(replay.source == pair.solid.source for replay in pair.candidates)
+        # θ+ε and θ−ε are different policies: their swings differ from each other and from the centroid's.
+        finals = [float(replay.angles[-1]) for replay in pair.candidates]
+        assert len({round(angle, 6) for angle in finals}) == len(finals)
+        drawing = dashboard.scene.drawing
+        assert wait_until(lambda: drawing.candidates.node is not None)
+        rods = drawing.candidates.node.points
+        assert rods.shape == (2 * config.pairs, 2, 3)
+        tips = rods[:, 1] - rods[:, 0]
+        assert np.allclose(np.linalg.norm(tips, axis=1), ROD_LENGTH)
+        assert wait_until(lambda: f"{2 * config.pairs} tries θ ± ε" in drawing.captions["candidates"].text)
+        costs = np.array([replay.cost for replay in pair.candidates])
+        plus, minus = costs[: config.pairs], costs[config.pairs :]
+        greener = drawing.candidates.node.colors[:, 0, 1] > drawing.candidates.node.colors[:, 0, 0]
+        assert np.array_equal(greener, np.concatenate([plus < minus, minus < plus]))
+        session.start()
+        assert wait_until(lambda: dashboard.replays.latest().iterations_done > 1)
+        assert dashboard.replays.latest().candidates == ()
+        assert wait_until(lambda: drawing.candidates.node is None)
+    finally:
+        dashboard.stop()
+
+
+def test_the_robots_perturbed_policies_walk_in_a_lane_of_their_own():
+    """The robot drawing puts each candidate's springs at its own masses, in the lane between the solid
+    robot and the ghost (a real viser scene; the rollouts are the simulator's)."""
+    import viser
+
+    from app.dashboard.robot_drawing import CANDIDATE_LANE
+    from app.dashboard.rollouts import ReplayPair, _robot_replay
+    from sims import mass_spring
+    from sims.robots import get_robot
+
+    robot = get_robot("robotB")
+    rng = np.random.default_rng(0)
+
+    def replay(scale: float):
+        params = {name: rng.normal(size=shape) * scale for name, shape in robot.param_shapes.items()}
+        rollout = mass_spring.simulate(robot, params, toi=False)
+        stretch = np.zeros((len(rollout.x), robot.n_springs))
+        return _robot_replay("robotB", "simulator", float(rollout.loss), np.asarray(rollout.x), stretch)
+
+    solid, candidates = replay(0.0), tuple(replay(0.3) for _ in range(4))
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        drawing = RobotDrawing(server.scene, "robotB")
+        pair = ReplayPair(1, 1, solid, None, candidates)
+        drawing.draw(pair, clock=0.5, labels_changed=True)
+        springs = drawing.candidates.node.points
+        assert springs.shape == (4 * robot.n_springs, 2, 3)
+        assert np.allclose(springs[..., 1], CANDIDATE_LANE)
+        frame = int(0.5 / solid.dt)
+        first = candidates[0].points[frame]
+        assert np.allclose(springs[0, 0, [0, 2]], first[robot.anchors[0][0]])
+        assert "this step's 4 tries" in drawing.captions["candidates"].text
+        costs = [replay.cost for replay in candidates]
+        green = drawing.candidates.node.colors[:: robot.n_springs, 0, 1] > 150
+        assert list(green) == [costs[i] < costs[(i + 2) % 4] for i in range(4)]
+        drawing.draw(ReplayPair(1, 2, solid, None), clock=0.6, labels_changed=True)
+        assert drawing.candidates.node is None and drawing.captions["candidates"].text == ""
+    finally:
+        server.stop()
