@@ -43,7 +43,7 @@ from app.run_state import (
 from app.tasks import Task, make_task
 from optimizers import CMAES, STRATEGIES, Strategy, Surrogate, SurrogateHyper, build_surrogate, layer_groups
 from optimizers.plane import iteration_plane
-from optimizers.surrogates import surrogate_cosine
+from optimizers.surrogates import host_cosine
 from sims.gradients import Gradient, check_gradient
 from sims.reality.pools import PoolSettings
 
@@ -289,9 +289,12 @@ class Trainer:
         """The log row; ``asked`` is (θ before, the candidates), for its search plane (optimizers.plane)."""
         config = self.config
         estimate = self.strategy.gradient_estimate(state)
+        # One device-to-host copy of the surrogate for the cosine, its norm and the plane (NumPy is
+        # cheaper than three separate JAX dispatches for these few numbers; ``surrogate_cosine``'s rule).
+        gradient = None if surrogate is None else np.asarray(surrogate.as_gradient(), np.float64)
         cosine = None
-        if surrogate is not None and estimate is not None and config.algo != "gd":
-            cosine = float(surrogate_cosine(surrogate, estimate))
+        if gradient is not None and estimate is not None and config.algo != "gd":
+            cosine = host_cosine(gradient, np.asarray(estimate, np.float64))
         diagnostics = self.strategy.diagnostics(state)
         return {
             "iteration": counters.iteration - 1,
@@ -301,7 +304,7 @@ class Trainer:
             "rig_cost": rig_cost,
             "best_cost": counters.best_cost,
             "surrogate_cosine": cosine,
-            "surrogate_norm": float(jnp.linalg.norm(surrogate.vector)) if surrogate is not None else None,
+            "surrogate_norm": float(np.linalg.norm(gradient)) if gradient is not None else None,
             "dropped_surrogates": diagnostics.get("dropped_surrogates", 0),
             "dropped_pairs": diagnostics.get("dropped_pairs", diagnostics.get("nonfinite_costs", 0)),
             # The alpha and beta Guided-ES sampled with (adaptive alpha moves them); None for the others.
@@ -312,9 +315,7 @@ class Trainer:
             "backend": config.evaluation_backend,
             "env": config.env,
             "config_version": self.config_version,
-            "plane": iteration_plane(
-                self.strategy, state, *asked, surrogate.as_gradient() if surrogate is not None else None
-            ),
+            "plane": iteration_plane(self.strategy, state, *asked, gradient),
         }
 
     def _apply(self, config: TrainConfig, version: int) -> None:

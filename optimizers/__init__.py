@@ -34,6 +34,7 @@ from optimizers.surrogates import (
     Surrogate,
     build_surrogate,
     gradient_surrogate,
+    host_cosine,
     shooting_surrogate,
     surrogate_cosine,
 )
@@ -70,6 +71,7 @@ __all__ = [
     "build_surrogate",
     "gradient_surrogate",
     "guided_perturbations",
+    "host_cosine",
     "layer_groups",
     "orthonormal_basis",
     "shooting_surrogate",

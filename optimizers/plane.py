@@ -19,7 +19,9 @@ u along e1 and v along e2):
 - ``split``: the expected ‖ε‖² in the full space and in the surrogate subspace: [σ²α, σ²(1−α)] for
   Guided-ES, [nσ², 0] for Vanilla-ES.
 
-Pure NumPy on arrays the trainer already has, so it costs well under a millisecond at n = 4,801.
+NumPy on arrays the trainer already has (the basis through Guided-ES's own jitted ``orthonormal_basis``);
+the (2P, n) candidates stay in float32, as trained: ε_i = (c_i − c_{i+P})/2 is exact to float32's rounding
+of the result either way.
 """
 
 from __future__ import annotations
@@ -27,12 +29,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from optimizers.guided_es import RANK_RTOL, GuidedES
+from optimizers.guided_es import GuidedES, orthonormal_basis
 from optimizers.vanilla_es import VanillaES
 
 TINY = 1e-12  # relative length under which a direction is taken to be absent
+_basis = jax.jit(orthonormal_basis)  # one compiled call per iteration instead of NumPy's QR and SVD
 
 
 @dataclass(frozen=True)
@@ -57,18 +62,14 @@ class Sampling:
 
 
 def guided_sampling(sigma: float, alpha: float, history: np.ndarray, rank: int) -> Sampling:
-    """The distribution Guided-ES sampled from: the basis of ``history`` as ``orthonormal_basis`` builds it
-    (unit rows, SVD, singular values above ``RANK_RTOL`` of the largest), k' = ``rank`` (0: full space)."""
-    history = np.asarray(history, np.float64)
-    n = history.shape[1]
+    """The distribution Guided-ES sampled from: the basis of ``history`` as Guided-ES itself builds it
+    (``orthonormal_basis``: unit rows, singular values above ``RANK_RTOL`` of the largest), k' = ``rank``
+    (0: full space)."""
+    n = np.shape(history)[1]
     basis = np.zeros((0, n))
     if rank > 0:
-        norms = np.linalg.norm(history, axis=1, keepdims=True)
-        # The wide SVD through a thin QR of the transpose, as orthonormal_basis does (1.6 -> 0.5 ms here).
-        q, r = np.linalg.qr((history / np.where(norms > 0, norms, 1)).T)
-        _, singular_values, small_rows = np.linalg.svd(r.T)
-        rows = small_rows @ q.T
-        basis = rows[singular_values > RANK_RTOL * singular_values[0]][:rank]
+        rows, kept = _basis(jnp.asarray(history))
+        basis = np.asarray(rows, np.float64)[np.asarray(kept)][:rank]
     alpha = alpha if len(basis) else 1.0
     subspace_std = sigma * math.sqrt((1 - alpha) / len(basis)) if len(basis) else 0.0
     return Sampling(sigma * math.sqrt(alpha / n), subspace_std, basis)
@@ -89,7 +90,8 @@ def search_plane(
     """The plane record (module docstring) from the (P, n) perturbations ε_i, the ES estimate g and the
     step (both (n,)), the sampling distribution and the surrogate as an uphill gradient (None without one).
     None when no direction spans a plane (no usable surrogate and a zero estimate)."""
-    perturbations, estimate, step = (np.asarray(a, np.float64) for a in (perturbations, estimate, step))
+    perturbations = np.asarray(perturbations)
+    estimate, step = (np.asarray(a, np.float64) for a in (estimate, step))
     surrogate = _usable(surrogate_gradient)
     descent = _unit(-estimate)
     first = _unit(-surrogate) if surrogate is not None else descent
@@ -101,10 +103,11 @@ def search_plane(
     variances = [sampling.covariance(row, row) for row in frame]
     axes = [math.sqrt(max(variance, 0.0)) for variance in variances]
     arrow_length = float(np.linalg.norm(step)) or axes[0]
+    projected = perturbations @ frame.T
     return {
         "axes": axes,
         "correlation": sampling.covariance(*frame) / (axes[0] * axes[1]) if axes[0] * axes[1] > 0 else 0.0,
-        "samples": _rounded(np.concatenate([perturbations, -perturbations]) @ frame.T),
+        "samples": _rounded(np.concatenate([projected, -projected])),
         "surrogate": _rounded(frame @ first * arrow_length) if surrogate is not None else None,
         "estimate": _rounded(frame @ descent * arrow_length) if descent is not None else [0.0, 0.0],
         "step": _rounded(frame @ step),
@@ -134,7 +137,7 @@ def iteration_plane(
     ``tell``, ``candidates`` as ``ask`` returned them, ``surrogate_gradient`` the uphill surrogate."""
     if not isinstance(strategy, GuidedES | VanillaES):
         return None
-    candidates = np.asarray(candidates, np.float64)
+    candidates = np.asarray(candidates)
     pairs = len(candidates) // 2
     perturbations = (candidates[:pairs] - candidates[pairs:]) / 2
     sigma = strategy.hyper.sigma

@@ -17,11 +17,13 @@ backward pass); shooting costs T_sim rollouts (one gradient per step; the final 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from optimizers.hyperparameters import SurrogateHyper
@@ -124,3 +126,11 @@ def surrogate_cosine(surrogate: SurrogateLike, estimate: jax.Array) -> jax.Array
     norms = jnp.linalg.norm(direction) * jnp.linalg.norm(estimate)
     cosine = jnp.dot(direction, estimate) / jnp.where(norms > 0, norms, 1.0)
     return jnp.where((norms > 0) & jnp.isfinite(norms), cosine, jnp.nan)
+
+
+def host_cosine(gradient: np.ndarray, estimate: np.ndarray) -> float:
+    """``surrogate_cosine`` on host arrays (the surrogate already as a gradient), for the trainer's log."""
+    norms = float(np.linalg.norm(gradient) * np.linalg.norm(estimate))
+    if norms == 0 or not math.isfinite(norms):
+        return math.nan
+    return float(gradient @ estimate) / norms

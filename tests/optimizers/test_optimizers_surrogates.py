@@ -15,6 +15,7 @@ from optimizers import (
     SurrogateHyper,
     build_surrogate,
     gradient_surrogate,
+    host_cosine,
     layer_groups,
     orthonormal_basis,
     shooting_surrogate,
@@ -110,6 +111,20 @@ def test_gradient_descent_needs_a_surrogate_and_drops_a_bad_one():
 def test_surrogate_cosine_is_nan_when_undefined():
     assert np.isnan(float(surrogate_cosine(jnp.zeros(N), true_gradient(THETA))))
     assert float(surrogate_cosine(true_gradient(THETA), true_gradient(THETA))) == pytest.approx(1.0)
+
+
+def test_the_host_cosine_follows_surrogate_cosine():
+    """The trainer logs ``host_cosine`` on NumPy copies: the same number, and NaN where it is undefined."""
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        first, second = rng.normal(size=(2, N))
+        expected = float(surrogate_cosine(Surrogate(jnp.asarray(first)), jnp.asarray(second)))
+        assert host_cosine(first, second) == pytest.approx(expected, rel=1e-5)
+    downhill = Surrogate(jnp.asarray(first), points_downhill=True)
+    assert host_cosine(np.asarray(downhill.as_gradient()), second) == pytest.approx(
+        float(surrogate_cosine(downhill, jnp.asarray(second))), rel=1e-5
+    )
+    assert np.isnan(host_cosine(np.zeros(N), second)) and np.isnan(host_cosine(first, np.full(N, np.inf)))
 
 
 def test_shooting_with_layer_groups_normalises_each_layer_as_the_papers_code():
