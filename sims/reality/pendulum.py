@@ -60,6 +60,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pymunk
+from pymunk._chipmunk import lib as _chipmunk
 
 from sims.flat_params import unflatten
 from sims.pendulum_model import (
@@ -176,6 +177,18 @@ def build_rig(setup: EpisodeSetup) -> tuple[pymunk.Space, pymunk.Body]:
     return space, body
 
 
+def _space_is_settled(space: pymunk.Space) -> bool:
+    """Whether ``Space.step`` would do nothing but step chipmunk's space: no bodies waiting for their mass
+    check, nothing queued to add or remove, no post-step callbacks, not the threaded solver."""
+    return not (
+        space.threaded
+        or space._bodies_to_check
+        or space._add_later
+        or space._remove_later
+        or space._post_step_callbacks
+    )
+
+
 class PendulumPlant:
     """The rig driven one control step (or one substep) at a time: the physics of ``run_episode``.
 
@@ -218,18 +231,28 @@ class PendulumPlant:
             self._current_lag,
             self.substep_dt,
         )
+        # Chipmunk's own functions, which pymunk's properties and Space.step call: the same physics
+        # without pymunk's per-call Python bookkeeping (half an episode's time); that bookkeeping only
+        # matters while the space has pending work, and then Space.step does it (``_space_is_settled``).
+        c_space, c_body = space._space, body._body
+        settled = _space_is_settled(space)
         current = self.current
         for _ in range(substeps):
             in_flight.append(command)
             current += (in_flight.popleft() - current) * lag
-            velocity = body.angular_velocity
-            body.torque = (
+            velocity = _chipmunk.cpBodyGetAngularVelocity(c_body)
+            _chipmunk.cpBodySetTorque(
+                c_body,
                 torque_constant * current
                 - viscous * velocity
-                - coulomb * math.tanh(velocity / smoothing_speed)
+                - coulomb * math.tanh(velocity / smoothing_speed),
             )
-            space.step(substep_dt)
-            recent_angles.append(body.angle)
+            if settled:
+                _chipmunk.cpSpaceStep(c_space, substep_dt)
+            else:
+                space.step(substep_dt)
+                settled = _space_is_settled(space)
+            recent_angles.append(_chipmunk.cpBodyGetAngle(c_body))
         self.current = current
 
     def step(self, command: float) -> None:
