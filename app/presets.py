@@ -24,20 +24,22 @@ PENDULUM_GUIDED = TrainConfig(
     surrogate="shooting",
     sim_steps=37,
 )
-# Tuned (before issue 15's protocol): docs/results/tuning/mass-spring-guided.json.
+# Tuned under issue 15's protocol (10 configurations x tuning seeds 1000, 1001, 10,000 episodes on the
+# naive DRS): docs/results/tuning/mass-spring-guided.json (its c08).
 MASS_SPRING_GUIDED = TrainConfig(
     env="mass-spring",
     robot="robotB",
     algo="guided",
     backend="drs",
     toi=False,
-    lr=0.0289,
-    pairs=2,
+    lr=0.0027,
+    pairs=8,
     optimizer="fromage",
-    sigma=0.0874,
-    alpha=0.997,
+    sigma=0.634,
+    alpha=0.338,
     surrogate="shooting",
-    sim_steps=15,
+    sim_steps=23,
+    sim_lr=0.0238,
 )
 
 # The sim-only pendulum baseline: GD on the DRS to convergence, 5,000 DRS steps (about 25 s on an idle core
@@ -88,32 +90,41 @@ PENDULUM_PRESETS: dict[str, TrainConfig] = {
 
 MASS_SPRING_PRESETS: dict[str, TrainConfig] = {
     "guided": MASS_SPRING_GUIDED,
-    # Tuned: docs/results/tuning/mass-spring-guided_adaptive.json (its probe pairs: k + 1)
+    # Tuned under issue 15's protocol, as Guided-ES: docs/results/tuning/mass-spring-guided_adaptive.json
+    # (its c05; α starts at 0.997, the search's template, and adapts; probe pairs k + 1).
     "guided_adaptive": MASS_SPRING_GUIDED.replace(
-        adaptive_alpha=True, pairs=7, k=2, sigma=0.547, lr=0.0267, sim_steps=29
+        adaptive_alpha=True,
+        alpha=0.997,
+        pairs=8,
+        k=4,
+        lr=0.0289,
+        sigma=0.0874,
+        sim_steps=31,
+        sim_lr=0.975,
     ),
-    # Tuned: docs/results/tuning/mass-spring-vanilla.json
+    # Tuned under issue 15's protocol: docs/results/tuning/mass-spring-vanilla.json (its c02).
     "vanilla": TrainConfig(
         env="mass-spring",
         robot="robotB",
         algo="vanilla",
         backend="drs",
-        lr=0.0012,
-        pairs=4,
-        optimizer="adam",
-        sigma=0.00144,
+        lr=0.0267,
+        pairs=11,
+        optimizer="fromage",
+        sigma=0.00968,
     ),
-    # Tuned: docs/results/tuning/mass-spring-gd_naive.json
+    # Tuned under issue 15's protocol (2,000 DRS steps each): docs/results/tuning/mass-spring-gd_naive.json
+    # (its c05).
     "gd_naive": TrainConfig(
         env="mass-spring",
         robot="robotB",
         algo="gd",
         backend="drs",
         toi=False,
-        lr=0.0012,
-        optimizer="adam",
+        lr=0.000103,
+        optimizer="fromage",
     ),
-    # Tuned: docs/results/tuning/mass-spring-gd_toi.json
+    # Tuned under issue 15's protocol: docs/results/tuning/mass-spring-gd_toi.json (its c00).
     "gd_toi": TrainConfig(
         env="mass-spring", robot="robotB", algo="gd", backend="drs", toi=True, lr=0.0012, optimizer="adam"
     ),

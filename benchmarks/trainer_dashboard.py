@@ -4,8 +4,10 @@ The dashboard starts on the tuned pendulum Guided-ES (``app.dashboard.choices.DA
 reality model, shooting surrogate). Two paths run the same iterations in one process, alternating rounds:
 
 - *before*: the path of before issue 14, kept selectable: autodiff through the DRS rollout for the
-  surrogate, every reality episode in-process (``PoolSettings(workers=1)``);
-- *now*: the defaults: the simulators' hand-written adjoint, episodes over the usable cores.
+  surrogate, every reality episode in-process (``PoolSettings(workers=1)``) through pymunk's public API
+  (``ReferencePlant``);
+- *now*: the defaults: the simulators' hand-written adjoint, episodes over the usable cores, the rig's
+  substeps through chipmunk's functions directly (the same episodes bit for bit).
 
 Each path is timed as a bare loop written out here, phase by phase (DRS surrogate, ask, backend episodes,
 tell; each phase blocks until its result is ready), as the trainer without a run directory and as the
@@ -27,12 +29,31 @@ PHASES = ("surrogate", "ask", "episodes", "tell")
 
 
 def _paths() -> dict[str, dict]:
+    """Per path: the trainer's arguments and the reality model's plant."""
+    from sims.reality.pendulum_plant import PendulumPlant, ReferencePlant
     from sims.reality.pools import PoolSettings
 
     return {
-        "before (autodiff, episodes in-process)": {"gradient": "autodiff", "pool": PoolSettings(workers=1)},
-        "now (adjoint, episodes over the cores)": {"gradient": "adjoint", "pool": None},
+        "before (autodiff, episodes in-process)": {
+            "trainer": {"gradient": "autodiff", "pool": PoolSettings(workers=1)},
+            "plant": ReferencePlant,
+        },
+        "now (adjoint, episodes over the cores)": {
+            "trainer": {"gradient": "adjoint", "pool": None},
+            "plant": PendulumPlant,
+        },
     }
+
+
+def _with_plant(trainer, plant: type, pool) -> object:
+    """``trainer`` evaluating on a reality pendulum of its settings built with ``plant``."""
+    from app.backends import RealityBackend
+    from sims.reality.pendulum import RealityPendulum
+
+    config = trainer.config
+    model = RealityPendulum(gap=config.gap, seed=config.seed, pool=pool, plant=plant)
+    trainer.switch_backend(RealityBackend("reality", model), config)
+    return trainer
 
 
 def _phase_loop(trainer, iterations: int) -> dict[str, float]:
@@ -114,11 +135,15 @@ def run_dashboard_preset(iterations: int, rounds: int, warmup: int = 2) -> int:
     per_path: dict[str, dict[str, list[float]]] = {}
     with tempfile.TemporaryDirectory() as folder:
         loops = {}
-        for number, (label, options) in enumerate(_paths().items()):
-            trainers = (
-                Trainer(config, **options),
-                Trainer(config, **options),
-                Trainer.create(config, Path(folder) / f"run{number}", **options),
+        for number, (label, path) in enumerate(_paths().items()):
+            options, plant = path["trainer"], path["plant"]
+            trainers = tuple(
+                _with_plant(trainer, plant, options["pool"])
+                for trainer in (
+                    Trainer(config, **options),
+                    Trainer(config, **options),
+                    Trainer.create(config, Path(folder) / f"run{number}", **options),
+                )
             )
             for trainer in trainers:
                 _trainer_loop(trainer, warmup)  # compiles, and fills the Guided-ES history

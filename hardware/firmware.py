@@ -53,7 +53,8 @@ from hardware.protocol import (
     encode,
     is_reply,
 )
-from sims.reality.pendulum import EpisodeSetup, PendulumPlant, episode_noise_seed
+from sims.reality.pendulum import EpisodeSetup, episode_noise_seed
+from sims.reality.pendulum_plant import PendulumPlant
 
 PLANTS = ("pymunk", "euler")
 

@@ -53,14 +53,11 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import pymunk
-from pymunk._chipmunk import lib as _chipmunk
 
 from sims.flat_params import unflatten
 from sims.pendulum_model import (
@@ -77,6 +74,7 @@ from sims.pendulum_model import (
     observation,
     policy,
 )
+from sims.reality.pendulum_plant import PendulumPlant
 from sims.reality.pools import PoolSettings, make_pool
 
 SUBSTEPS = 10
@@ -160,115 +158,6 @@ class EpisodeSetup:
         )
 
 
-def build_rig(setup: EpisodeSetup) -> tuple[pymunk.Space, pymunk.Body]:
-    """The pendulum at rest at ``setup.model.initial_angle``: its space and its (only dynamic) body."""
-    model = setup.model
-    length, angle = model.com_distance, model.initial_angle
-    space = pymunk.Space()
-    space.gravity = (0.0, -model.gravity)
-    # One joint and no contacts: a second solver iteration changed nothing measurable, so one is enough.
-    space.iterations = 1
-    body = pymunk.Body(model.mass, setup.inertia - model.mass * length**2)
-    body.position = (length * math.cos(angle), length * math.sin(angle))
-    body.angle = angle
-    joint = pymunk.PivotJoint(space.static_body, body, (0.0, 0.0), (-length, 0.0))
-    joint.error_bias = 0.0
-    space.add(body, joint)
-    return space, body
-
-
-def _space_is_settled(space: pymunk.Space) -> bool:
-    """Whether ``Space.step`` would do nothing but step chipmunk's space: no bodies waiting for their mass
-    check, nothing queued to add or remove, no post-step callbacks, not the threaded solver."""
-    return not (
-        space.threaded
-        or space._bodies_to_check
-        or space._add_later
-        or space._remove_later
-        or space._post_step_callbacks
-    )
-
-
-class PendulumPlant:
-    """The rig driven one control step (or one substep) at a time: the physics of ``run_episode``.
-
-    ``run_episode`` and the serial emulator (``hardware.emulator``) both drive this class, so the rig's
-    physics is written once. ``advance(command, n)`` runs ``n`` substeps with ``command`` as the current
-    the host has latched: it reaches the current loop ``setup.latency_substeps`` substeps later, then
-    follows it with the lag. ``step(command)`` is one control step of ``setup.substeps`` substeps.
-    ``measure()`` is what the controller sees: the angle after the encoder and, as the motor driver's
-    velocity, the angle's change over the last control step divided by ``dt``, plus fresh noise (one draw
-    from the generator per call, so measure exactly once per step to reproduce ``run_episode``).
-    """
-
-    def __init__(self, setup: EpisodeSetup, rng: np.random.Generator):
-        self.setup = setup
-        self.substep_dt = setup.model.dt / setup.substeps
-        tau_i = setup.current_time_constant
-        self._current_lag = 1.0 - math.exp(-self.substep_dt / tau_i) if tau_i > 0 else 1.0
-        self.reset(rng)
-
-    def reset(self, rng: np.random.Generator) -> None:
-        """Back to rest at ``setup.model.initial_angle`` with no current and no command in flight; the
-        velocity noise is drawn from ``rng`` from now on."""
-        setup = self.setup
-        self.space, self.body = build_rig(setup)
-        self.current = 0.0
-        self._rng = rng
-        # Commands latched but not yet arrived at the current loop, oldest first; none before the start.
-        self._in_flight: deque[float] = deque([0.0] * setup.latency_substeps)
-        # The angle after each of the last ``substeps`` substeps, and the one before them.
-        self._recent_angles = deque([self.body.angle] * (setup.substeps + 1), maxlen=setup.substeps + 1)
-
-    def advance(self, command: float, substeps: int) -> None:
-        """Run ``substeps`` substeps with ``command`` (A) latched by the host."""
-        setup, body, space = self.setup, self.body, self.space
-        torque_constant, viscous = setup.model.torque_constant, setup.model.viscous_friction
-        coulomb, smoothing_speed = setup.coulomb_friction, setup.coulomb_smoothing_speed
-        in_flight, recent_angles, lag, substep_dt = (
-            self._in_flight,
-            self._recent_angles,
-            self._current_lag,
-            self.substep_dt,
-        )
-        # Chipmunk's own functions, which pymunk's properties and Space.step call: the same physics
-        # without pymunk's per-call Python bookkeeping (half an episode's time); that bookkeeping only
-        # matters while the space has pending work, and then Space.step does it (``_space_is_settled``).
-        c_space, c_body = space._space, body._body
-        settled = _space_is_settled(space)
-        current = self.current
-        for _ in range(substeps):
-            in_flight.append(command)
-            current += (in_flight.popleft() - current) * lag
-            velocity = _chipmunk.cpBodyGetAngularVelocity(c_body)
-            _chipmunk.cpBodySetTorque(
-                c_body,
-                torque_constant * current
-                - viscous * velocity
-                - coulomb * math.tanh(velocity / smoothing_speed),
-            )
-            if settled:
-                _chipmunk.cpSpaceStep(c_space, substep_dt)
-            else:
-                space.step(substep_dt)
-                settled = _space_is_settled(space)
-            recent_angles.append(_chipmunk.cpBodyGetAngle(c_body))
-        self.current = current
-
-    def step(self, command: float) -> None:
-        """One control step with ``command`` (A) latched at its start."""
-        self.advance(command, self.setup.substeps)
-
-    def measure(self) -> tuple[float, float]:
-        """(angle, velocity) as the controller sees them now, in rad and rad/s."""
-        setup = self.setup
-        angle = self.body.angle
-        resolution = setup.encoder_resolution
-        measured_angle = float(resolution * np.rint(angle / resolution)) if resolution > 0 else angle
-        velocity = (angle - self._recent_angles[0]) / setup.model.dt
-        return measured_angle, velocity + setup.velocity_noise * self._rng.standard_normal()
-
-
 def run_episode(
     setup: EpisodeSetup,
     params: Mapping[str, np.ndarray],
@@ -304,12 +193,13 @@ class _EpisodeTask(NamedTuple):
     setup: EpisodeSetup
     theta: np.ndarray
     noise_seed: np.random.SeedSequence
+    plant: type[PendulumPlant] = PendulumPlant
 
 
 def _episode_costs(task: _EpisodeTask) -> tuple[float, float]:
     """(cost, rig_cost) of one episode: both from the same measured trajectory."""
     params = unflatten(task.theta, PARAM_SHAPES)
-    rollout = run_episode(task.setup, params, np.random.default_rng(task.noise_seed))
+    rollout = run_episode(task.setup, params, np.random.default_rng(task.noise_seed), task.plant)
     costs = episode_costs(rollout.q, rollout.dq, task.setup.model)
     return float(costs.cost), float(costs.rig_cost)
 
@@ -332,6 +222,7 @@ class RealityPendulum:
         rig: RigEffects = DEFAULT_RIG,
         substeps: int = SUBSTEPS,
         pool: PoolSettings | None = None,
+        plant: type[PendulumPlant] = PendulumPlant,
     ):
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
@@ -342,6 +233,7 @@ class RealityPendulum:
         )
         self.episodes_run = 0
         self.n_params = N_PARAMS
+        self.plant = plant  # ReferencePlant: the same episodes through pymunk's public API, slower
         self._pool = make_pool(pool)
 
     def evaluate(self, thetas: np.ndarray) -> np.ndarray:
@@ -354,7 +246,7 @@ class RealityPendulum:
         if thetas.ndim != 2 or thetas.shape[1] != N_PARAMS:
             raise ValueError(f"thetas must have shape (B, {N_PARAMS}), got {thetas.shape}")
         tasks = [
-            _EpisodeTask(self.setup, theta, seed)
+            _EpisodeTask(self.setup, theta, seed, self.plant)
             for theta, seed in zip(thetas, self._next_noise_seeds(len(thetas)), strict=True)
         ]
         pairs = np.asarray(self._pool.map(_episode_costs, tasks), dtype=np.float64).reshape(len(tasks), 2)
@@ -366,7 +258,8 @@ class RealityPendulum:
         if theta.shape != (N_PARAMS,):
             raise ValueError(f"theta must have shape ({N_PARAMS},), got {theta.shape}")
         (seed,) = self._next_noise_seeds(1)
-        return run_episode(self.setup, unflatten(theta, PARAM_SHAPES), np.random.default_rng(seed))
+        params = unflatten(theta, PARAM_SHAPES)
+        return run_episode(self.setup, params, np.random.default_rng(seed), self.plant)
 
     def close(self) -> None:
         """Stop the worker processes, if any were started."""

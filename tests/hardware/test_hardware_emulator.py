@@ -20,7 +20,8 @@ from hardware.faults import FaultInjector
 from hardware.firmware import EmulatedFirmware
 from hardware.parser import FrameParser
 from hardware.protocol import Command, Ping, StateFlag, decode, encode
-from sims.reality.pendulum import EpisodeSetup, PendulumPlant
+from sims.reality.pendulum import EpisodeSetup
+from sims.reality.pendulum_plant import PendulumPlant
 
 pytestmark = pytest.mark.timeout(60)
 REPO = Path(__file__).resolve().parents[2]

@@ -13,14 +13,8 @@ import pytest
 from sims.flat_params import flatten, unflatten
 from sims.pendulum import init_params, simulate
 from sims.pendulum_model import N_PARAMS, PARAM_SHAPES, PendulumModel, energy, energy_cost
-from sims.reality.pendulum import (
-    EpisodeSetup,
-    PendulumPlant,
-    RealityPendulum,
-    RigEffects,
-    build_rig,
-    run_episode,
-)
+from sims.reality.pendulum import EpisodeSetup, RealityPendulum, RigEffects, run_episode
+from sims.reality.pendulum_plant import ReferencePlant, build_rig
 from sims.reality.pools import PoolSettings
 
 MGL = 0.125 * 9.8 * 0.155
@@ -245,34 +239,15 @@ def test_score_gives_the_rig_cost_of_the_final_state_beside_the_cost(trained_the
         np.testing.assert_array_equal(pooled.score(thetas).rig_cost, scored.rig_cost)
 
 
-class _PublicApiPlant(PendulumPlant):
-    """The plant's substeps through pymunk's public API only (properties and ``Space.step``), as it was
-    written before it called chipmunk's functions directly."""
-
-    def advance(self, command: float, substeps: int) -> None:
-        setup, body = self.setup, self.body
-        model = setup.model
-        current = self.current
-        for _ in range(substeps):
-            self._in_flight.append(command)
-            current += (self._in_flight.popleft() - current) * self._current_lag
-            velocity = body.angular_velocity
-            body.torque = (
-                model.torque_constant * current
-                - model.viscous_friction * velocity
-                - setup.coulomb_friction * math.tanh(velocity / setup.coulomb_smoothing_speed)
-            )
-            self.space.step(self.substep_dt)
-            self._recent_angles.append(body.angle)
-        self.current = current
-
-
 @pytest.mark.parametrize("gap", [0.0, 1.0, 2.0])
 def test_the_direct_chipmunk_substeps_are_pymunks_physics_bit_for_bit(gap):
     setup = EpisodeSetup.at_gap(gap)
     params = unflatten(np.random.default_rng(5).normal(size=N_PARAMS) * 0.2, PARAM_SHAPES)
     fast = run_episode(setup, params, np.random.default_rng(1))
-    public = run_episode(setup, params, np.random.default_rng(1), plant_class=_PublicApiPlant)
+    public = run_episode(setup, params, np.random.default_rng(1), plant_class=ReferencePlant)
     assert np.array_equal(fast.q, public.q) and np.array_equal(fast.dq, public.dq)
     assert np.array_equal(fast.u, public.u) and fast.cost == public.cost
     assert np.ptp(fast.q) > 0.1  # the policy moved the rod: the comparison covers real motion
+    theta = np.random.default_rng(6).normal(size=(3, N_PARAMS)) * 0.2
+    with RealityPendulum(gap, seed=2) as direct, RealityPendulum(gap, seed=2, plant=ReferencePlant) as ref:
+        assert np.array_equal(direct.evaluate(theta), ref.evaluate(theta))
