@@ -75,8 +75,10 @@ class ControlPanel:
         self._gated: list[viser.GuiInputHandle] = []
         self._typing = Debouncer(DEBOUNCE_S)
         self._context: tuple | None = None  # what the task line, legend and labels last showed
-        self._build(client.gui, session.config)
-        self.set_authorised(gate.may_change(client.client_id))
+        # One batch: a viewer without the token never sees its controls enabled, even for a moment.
+        with client.atomic():
+            self._build(client.gui, session.config)
+            self.set_authorised(gate.may_change(client.client_id))
         self._show_context(session.config)
 
     # Building --------------------------------------------------------------------------------------
