@@ -52,10 +52,11 @@ PENDULUM_DRS_STEPS = 5_000
 
 PENDULUM_PRESETS: dict[str, TrainConfig] = {
     "guided": PENDULUM_GUIDED,
-    # Tuned before issue 15's protocol (docs/results/tuning/pendulum-guided_adaptive.json, its probe pairs
-    # k + 1); the protocol's search for it did not finish, so these are the earlier Guided-ES's values.
+    # Tuned under issue 15's protocol (20 configurations x seeds 1001, 1002, 500 episodes):
+    # docs/results/tuning/pendulum-guided_adaptive.json (its c17; α starts at 0.544, the search's
+    # template, and adapts from probes at probe_sigma 0.01; probe pairs k + 1).
     "guided_adaptive": PENDULUM_GUIDED.replace(
-        adaptive_alpha=True, pairs=7, k=2, lr=0.0267, sigma=0.547, alpha=0.544, sim_steps=29
+        adaptive_alpha=True, alpha=0.544, pairs=11, k=2, lr=0.00692, sigma=0.703, sim_steps=34
     ),
     # Tuned under issue 15's protocol: docs/results/tuning/pendulum-vanilla.json (its c11).
     "vanilla": TrainConfig(
