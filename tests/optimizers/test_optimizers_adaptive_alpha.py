@@ -272,12 +272,21 @@ def test_on_the_perturbed_quadratic_adaptive_alpha_beats_the_fixed_alpha_at_equa
     assert 0 < adaptive_gap < 0.7 * fixed_gap
 
 
-def measured_alignment_at_a_frozen_theta(seed: int, probe_sigma: float, alpha: float | None = None):
-    """(true ρ², measured ρ̂², α in effect at the end) for the tuned pendulum ``guided_adaptive`` on the
+# The pendulum's adaptive-α settings before issue 15's protocol tuned them (σ 0.547, P 7): the numbers in
+# the docstrings below were measured there. The protocol's (σ 0.703, P 11) are checked as well.
+EARLIER_ADAPTIVE = PENDULUM.methods["guided"].replace(
+    adaptive_alpha=True, alpha=0.544, pairs=7, k=2, lr=0.0267, sigma=0.547, sim_steps=29
+)
+
+
+def measured_alignment_at_a_frozen_theta(
+    seed: int, probe_sigma: float, alpha: float | None = None, settings=EARLIER_ADAPTIVE
+):
+    """(true ρ², measured ρ̂², α in effect at the end) for the pendulum's adaptive α ``settings`` on the
     noise-free DRS: three real iterations fill the k = 2 surrogate history, then θ and the subspace are
     frozen and 100 more asks and tells measure the alignment there (their energies averaged, so that the
     test judges the estimate, not the exponential average's spread). ``alpha`` fixes the α sampled."""
-    config = PENDULUM.methods["guided_adaptive"].replace(backend="drs", seed=seed, probe_sigma=probe_sigma)
+    config = settings.replace(backend="drs", seed=seed, probe_sigma=probe_sigma)
     trainer = Trainer(config)
     for _ in range(3):
         trainer.step()
@@ -309,11 +318,21 @@ def measured_alignment_at_a_frozen_theta(seed: int, probe_sigma: float, alpha: f
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("seed", [0, 2])
 def test_at_the_tuned_sigma_the_alignment_matches_the_true_split_on_the_drs_pendulum(seed):
-    """σ = 0.547, P = 7, k = 2 (``guided_adaptive`` of the pendulum reproduction), on the noise-free DRS:
+    """σ = 0.547, P = 7, k = 2 (the pendulum's adaptive α before the protocol's tuning), noise-free DRS:
     ρ̂² from the probe pairs (σ 0.01) is within a factor 1.5 of ‖UUᵀ∇f‖²/‖∇f‖² from ``jax.grad``
     (measured: 0.0173 for 0.0168 at seed 0, 0.095 for 0.100 at seed 2; seeds 1 and 1001 agree as well).
     α = clip(1 − ρ̂²) then stays near its upper clip, as it should for an alignment this small."""
     truth, estimate, _ = measured_alignment_at_a_frozen_theta(seed, probe_sigma=0.01)
+    assert truth / 1.5 <= estimate <= truth * 1.5, (truth, estimate)
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("seed", [0, 2])
+def test_at_the_protocols_tuned_sigma_the_alignment_matches_too(seed):
+    """The same check at ``guided_adaptive``'s settings from the protocol's tuning (σ 0.703, P 11;
+    measured: 0.504 for a true 0.450 at seed 0, 0.150 for 0.183 at seed 2)."""
+    settings = PENDULUM.methods["guided_adaptive"]
+    truth, estimate, _ = measured_alignment_at_a_frozen_theta(seed, probe_sigma=0.01, settings=settings)
     assert truth / 1.5 <= estimate <= truth * 1.5, (truth, estimate)
 
 
