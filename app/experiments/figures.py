@@ -132,10 +132,18 @@ def _combine(mean: list, stderr: list, sign: int) -> list:
 
 
 def _band(figure: go.Figure, episodes: list, lower: list, upper: list, colour: str, *, col: int, group: str):
+    """A filled band between ``lower`` and ``upper``, over the episodes where both are defined: a gap (None)
+    inside the closed polygon would make plotly fill it as several pieces joined across the plot."""
+    kept = [
+        (x, low, high)
+        for x, low, high in zip(episodes, lower, upper, strict=True)
+        if low is not None and high is not None
+    ]
+    xs, lows, highs = ([row[i] for row in kept] for i in range(3))
     figure.add_trace(
         go.Scatter(
-            x=list(episodes) + list(episodes)[::-1],
-            y=list(upper) + list(lower)[::-1],
+            x=xs + xs[::-1],
+            y=highs + lows[::-1],
             fill="toself",
             fillcolor=_translucent(colour),
             line={"width": 0},

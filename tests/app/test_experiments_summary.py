@@ -209,3 +209,21 @@ def test_the_budget_record_lists_every_tuned_method_alike(tmp_path):
     assert {entry["runs"] for entry in budgets.values()} == {40} and len(budgets) == 2
     table = (tmp_path / "budgets.md").read_text()
     assert "| pendulum | guided | 20 | 1001, 1002 | 1000 | 500 episodes | 40 | 0 |" in table
+
+
+def test_a_band_with_undefined_ends_is_one_closed_polygon():
+    """The spread of a method whose seeds stop early (or start later) is undefined there: the band covers
+    only the episodes where both edges exist, so plotly draws it as one piece (None inside the polygon
+    made it fill triangles across the whole plot)."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    from app.experiments.figures import _band
+
+    figure = make_subplots(rows=1, cols=2)
+    episodes = [0, 10, 20, 30, 40]
+    lower, upper = [None, 1.0, 2.0, 3.0, None], [None, 2.0, 3.0, 4.0, None]
+    _band(figure, episodes, lower, upper, "#1f77b4", col=1, group="m")
+    (trace,) = figure.data
+    assert isinstance(trace, go.Scatter) and None not in trace.y and None not in trace.x
+    assert list(trace.x) == [10, 20, 30, 30, 20, 10] and list(trace.y) == [2.0, 3.0, 4.0, 3.0, 2.0, 1.0]
