@@ -16,8 +16,7 @@ from typing import Any
 from app.config import TrainConfig
 from app.dashboard.choices import tuned_changes
 from app.dashboard.session import TrainingSession
-from app.presets import PENDULUM_GUIDED
-from app.trainer import NEW_RUN_FIELDS
+from app.presets import MASS_SPRING_PRESETS, PENDULUM_GUIDED
 
 PENDULUM_TASK = (
     "**Task** · swing the pendulum up to the green line, with a motor a third as strong as gravity "
@@ -73,19 +72,25 @@ LESSON: tuple[LessonStep, ...] = (
     LessonStep(
         "Misleading gradients: naive contact",
         "robotB, trained by gradient descent on the simulator alone, with the naive ground contact: its "
-        "gradients point the wrong way at impacts, so the loss oscillates instead of falling steadily.",
+        "gradients point the wrong way at impacts, so GD tuned for them takes tiny steps (larger ones "
+        "oscillate) and the robot barely learns to walk.",
         env="mass-spring",
         robot="robotB",
         algo="gd",
     ),
     LessonStep(
         "… and with the time-of-impact fix",
-        "The same with TOI contact: correct gradients, and the robot walks. Guided-ES, by contrast, learns "
-        "even from the naive gradients, because real episodes judge every step (docs/results.md).",
+        "The same with TOI contact, at its own tuned step: correct gradients, and the robot walks. "
+        "Guided-ES, by contrast, learns even from the naive gradients, because real episodes judge every "
+        "step (docs/results.md; on robotB a Vanilla-ES tuned as carefully is as fast).",
         env="mass-spring",
         robot="robotB",
         algo="gd",
-        changes={"toi": True},
+        changes={
+            "toi": True,
+            "lr": MASS_SPRING_PRESETS["gd_toi"].lr,
+            "optimizer": MASS_SPRING_PRESETS["gd_toi"].optimizer,
+        },
     ),
     LessonStep(
         "The sim-to-real gap",
@@ -104,21 +109,14 @@ LESSON: tuple[LessonStep, ...] = (
 )
 
 
-def starts_new_run(before: TrainConfig, after: TrainConfig) -> bool:
-    """Whether the session makes a new run by itself for this change (see ``TrainingSession.update``)."""
-    return any(getattr(before, name) != getattr(after, name) for name in NEW_RUN_FIELDS)
-
-
 def apply_step(step: LessonStep, session: TrainingSession, set_overlay: Any) -> list[str]:
-    """Apply ``step``: its settings, the ghost, then a new run from θ0 or the race; the notices of settings
-    that followed (``ConfigError`` if the settings are refused, and nothing changes)."""
-    before = session.config
-    notices = session.update(**step.config_changes())
+    """Apply ``step``: its settings as a new run from θ0 (the run before it is left as it was: no live
+    change lands on it), the ghost, or the race; the notices of settings that followed (``ConfigError``
+    if the settings are refused, and nothing changes)."""
+    notices = session.update(new_run=not step.race, **step.config_changes())
     set_overlay(step.overlay)
     if step.race:
         session.race()
-    elif not starts_new_run(before, session.config):
-        session.reset()
     return notices
 
 

@@ -108,11 +108,12 @@ class TrainingSession(PublishedState):
             self._commands.append(self._start_race)
             self._touch()
 
-    def update(self, **changes: Any) -> list[str]:
-        """Apply ``changes`` from the next iteration (or as a new run); returns notices of settings that
-        followed. ``ConfigError`` names the bad value and its range, and nothing changes. Backend settings
-        on the rig apply once it has answered, as with ``connect_rig``."""
-        return self._change(changes, reconnect=False)
+    def update(self, *, new_run: bool = False, **changes: Any) -> list[str]:
+        """Apply ``changes`` from the next iteration (or as a new run; ``new_run``: always as a new run, the
+        current one untouched); returns notices of settings that followed. ``ConfigError`` names the bad
+        value and its range, and nothing changes. Backend settings on the rig apply once it has answered,
+        as with ``connect_rig``."""
+        return self._change(changes, reconnect=False, new_run=new_run)
 
     def connect_rig(self, port: str | None) -> None:
         """Evaluate on the pendulum rig at ``port`` (a device path or a pyserial URL; None: the built-in
@@ -120,7 +121,7 @@ class TrainingSession(PublishedState):
         runs on the training thread without the lock; only a connected rig reaches the trainer."""
         self._change({"backend": "hardware", "port": port}, reconnect=True)
 
-    def _change(self, changes: dict[str, Any], *, reconnect: bool) -> list[str]:
+    def _change(self, changes: dict[str, Any], *, reconnect: bool, new_run: bool = False) -> list[str]:
         with self._changed:
             before = self._desired
             after, notices = adjust_settings(before, before.replace(**changes), self._sigma_norm)
@@ -128,10 +129,14 @@ class TrainingSession(PublishedState):
                 self._sigma_norm = sigma_norm_of(after)
             if "backend" in changes or "port" in changes:
                 self._cancel_rig_request()  # a later choice of backend wins over an attempt in flight
-            if after == before and not reconnect:
+            if after == before and not (reconnect or new_run):
                 return notices
             current = self._current_config()
-            if current is None or any(getattr(after, f) != getattr(current, f) for f in NEW_RUN_FIELDS):
+            if (
+                new_run
+                or current is None
+                or any(getattr(after, f) != getattr(current, f) for f in NEW_RUN_FIELDS)
+            ):
                 self._desired = after
                 self._cancel_rig_request()  # the new run connects for itself
                 self._cancel_race(self._worker.current)

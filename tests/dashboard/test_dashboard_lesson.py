@@ -17,7 +17,7 @@ from app.dashboard.choices import DASHBOARD_DEFAULTS, tuned_changes
 from app.dashboard.lesson import LESSON, LessonProgress, apply_step, task_sentence
 from app.dashboard.relevance import control_labels, shown_controls
 from app.experiments.protocol import PENDULUM
-from app.presets import MASS_SPRING_GUIDED, PENDULUM_GUIDED, PENDULUM_PRESETS
+from app.presets import MASS_SPRING_GUIDED, MASS_SPRING_PRESETS, PENDULUM_GUIDED, PENDULUM_PRESETS
 from tests.dashboard.browser_support import CHROMIUM, START_S, DashboardProcess, open_page
 from tests.dashboard.dashboard_clients import raw_client
 
@@ -115,6 +115,9 @@ def test_an_environment_switch_applies_that_environments_tuned_settings():
     assert (kept.seed, kept.episodes_budget, kept.robot) == (7, 300, "robotA")
 
 
+GD_TOI = MASS_SPRING_PRESETS["gd_toi"]
+
+
 def test_the_lesson_sequence_applies_its_steps_to_a_session(tmp_path):
     session = TrainingSession(PENDULUM_GUIDED, tmp_path / "runs", autostart=False)
     session.start_thread()
@@ -127,7 +130,16 @@ def test_the_lesson_sequence_applies_its_steps_to_a_session(tmp_path):
             lambda c: c.env == "pendulum" and c.alpha == 1.0,
             lambda c: c.alpha == PENDULUM_GUIDED.alpha,
             lambda c: (c.robot, c.algo, c.toi, c.evaluation_backend) == ("robotB", "gd", False, "drs"),
-            lambda c: (c.robot, c.algo, c.toi) == ("robotB", "gd", True),
+            lambda c: (
+                (c.robot, c.algo, c.toi, c.lr, c.optimizer)
+                == (
+                    "robotB",
+                    "gd",
+                    True,
+                    MASS_SPRING_PRESETS["gd_toi"].lr,
+                    MASS_SPRING_PRESETS["gd_toi"].optimizer,
+                )
+            ),
             lambda c: c.env == "pendulum" and c.gap == 2.0 and c.evaluation_backend == "reality",
             lambda c: c.env == "pendulum" and c.alpha == PENDULUM_GUIDED.alpha,
         ]
@@ -152,6 +164,26 @@ def test_the_lesson_sequence_applies_its_steps_to_a_session(tmp_path):
                 assert len(session.snapshot().runs) == runs_before + 1, step.title
             assert progress.markdown().startswith(f"**Step {number} of {len(LESSON)}")
         assert progress.next_step() is None and "The lesson is over" in progress.markdown()
+    finally:
+        session.stop()
+
+
+def test_a_lesson_step_leaves_the_run_before_it_untouched(tmp_path):
+    """The TOI step starts its own run; the naive run it follows, still training when Next is pressed,
+    gets no live change (no marker, one configuration version), so its curve stays the naive one."""
+    naive_step, toi_step = LESSON[2], LESSON[3]
+    session = TrainingSession(PENDULUM_GUIDED, tmp_path / "runs", autostart=True)
+    session.start_thread()
+    try:
+        apply_step(naive_step, session, lambda shown: None)
+        session.wait_until(lambda s: len(s.runs) == 2 and len(s.runs[-1].costs) >= 5, WAIT_S)
+        apply_step(toi_step, session, lambda shown: None)
+        snapshot = session.wait_until(lambda s: len(s.runs) == 3 and len(s.runs[-1].costs) >= 5, WAIT_S)
+        naive, toi = snapshot.runs[1], snapshot.runs[2]
+        assert naive.markers == [] and toi.markers == []
+        rows = [json.loads(line) for line in (naive.path / "log.jsonl").read_text().splitlines()]
+        assert {row["toi"] for row in rows} == {False} and {row["config_version"] for row in rows} == {0}
+        assert snapshot.config.toi and snapshot.config.lr == MASS_SPRING_PRESETS["gd_toi"].lr
     finally:
         session.stop()
 
