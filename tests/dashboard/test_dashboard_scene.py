@@ -5,6 +5,7 @@ the race's legs drawn side by side in their colours."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 
@@ -176,13 +177,22 @@ def test_the_robotB_view_frames_the_robot_and_frame_camera_brings_it_back(browse
     page.close()
 
 
-def test_a_race_draws_its_three_legs_side_by_side_in_their_colours(tmp_path):
-    config = PENDULUM_GUIDED.replace(episodes_budget=45)
-    session = TrainingSession(config, tmp_path / "runs", autostart=False)
+@contextlib.contextmanager
+def paused_dashboard(config, runs_dir):
+    """A dashboard on ``config``'s session, paused, once its first run exists; stopped afterwards."""
+    session = TrainingSession(config, runs_dir, autostart=False)
     dashboard = Dashboard(session, port=0, gate=PresenterGate())
     dashboard.start()
     try:
         session.wait_until(lambda snapshot: len(snapshot.runs) == 1, WAIT_S)
+        yield session, dashboard
+    finally:
+        dashboard.stop()
+
+
+def test_a_race_draws_its_three_legs_side_by_side_in_their_colours(tmp_path):
+    config = PENDULUM_GUIDED.replace(episodes_budget=45)
+    with paused_dashboard(config, tmp_path / "runs") as (session, dashboard):
         session.race()
         deadline = time.monotonic() + WAIT_S
         while time.monotonic() < deadline and not isinstance(dashboard.scene.drawing, RacePendulums):
@@ -204,19 +214,13 @@ def test_a_race_draws_its_three_legs_side_by_side_in_their_colours(tmp_path):
         ), "no leg was redrawn as the race went on"
         session.wait_until(lambda snapshot: snapshot.race is not None and snapshot.race.finished, WAIT_S)
         assert wait_until(lambda: type(dashboard.scene.drawing) is PendulumDrawing)
-    finally:
-        dashboard.stop()
 
 
 def test_step_draws_the_iterations_perturbed_policies_as_faint_ghosts(tmp_path):
     """After Step, the 2P candidates θ ± ε_i the iteration evaluated are rolled out and drawn as thin rods
     at their own angles, the cheaper of each antithetic pair green; training again removes them."""
     config = PENDULUM_GUIDED.replace(episodes_budget=10_000)
-    session = TrainingSession(config, tmp_path / "runs", autostart=False)
-    dashboard = Dashboard(session, port=0, gate=PresenterGate())
-    dashboard.start()
-    try:
-        session.wait_until(lambda snapshot: len(snapshot.runs) == 1, WAIT_S)
+    with paused_dashboard(config, tmp_path / "runs") as (session, dashboard):
         session.step()
         assert wait_until(lambda: len(getattr(dashboard.replays.latest(), "candidates", ())) > 0)
         pair = dashboard.replays.latest()
@@ -242,8 +246,6 @@ def test_step_draws_the_iterations_perturbed_policies_as_faint_ghosts(tmp_path):
         assert wait_until(lambda: dashboard.replays.latest().iterations_done > 1)
         assert dashboard.replays.latest().candidates == ()
         assert wait_until(lambda: drawing.candidates.node is None)
-    finally:
-        dashboard.stop()
 
 
 def test_the_robots_perturbed_policies_walk_in_a_lane_of_their_own():
