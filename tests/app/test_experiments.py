@@ -138,24 +138,37 @@ def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 @pytest.mark.timeout(420)
 def test_reproduce_pendulum_end_to_end_then_resume_skips_every_run(tmp_path):
     out = tmp_path / "pendulum"
-    args = ("reproduce", "pendulum", "--seeds", "1", "--budget", "24", "--jobs", "2", "--out", str(out))
+    # The smallest budget in which every method fits an iteration (adaptive α: 2P + 2Q + 1 = 29).
+    budget = max(PENDULUM.config(m, 0, 10**6).episodes_per_iteration for m in PENDULUM.methods)
+    args = (
+        "reproduce",
+        "pendulum",
+        "--seeds",
+        "1",
+        "--budget",
+        str(budget),
+        "--jobs",
+        "2",
+        "--out",
+        str(out),
+    )
     first = run_cli(*args, cwd=tmp_path)
     assert first.returncode == 0, first.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["methods"]) == set(PENDULUM.methods) - {"gd_sim"}
     assert set(summary["references"]) == {"gd_sim"}
-    assert summary["threshold"] == 3.0 and summary["rig_threshold"] == 1.0 and summary["budget"] == 24
+    assert summary["threshold"] == 3.0 and summary["rig_threshold"] == 1.0 and summary["budget"] == budget
     assert "5 consecutive measurements" in summary["rule"]
     for method, entry in summary["methods"].items():
-        per_iteration = PENDULUM.config(method, 0, 24).episodes_per_iteration
+        per_iteration = PENDULUM.config(method, 0, budget).episodes_per_iteration
         assert entry["seeds"] == [0]
-        assert 24 - per_iteration < entry["episodes"][0] <= 24, method  # exact: never past the budget
+        assert budget - per_iteration < entry["episodes"][0] <= budget, method  # exact: never past it
         assert len(entry["episodes_to_threshold"]) == 1 and entry["final_cost"][0] > 0
         assert entry["rig"]["final_cost"][0] > 0 and len(entry["rig"]["curve"]["median"]) == 201
         rows = (out / "runs" / method / "seed0" / "log.jsonl").read_text().splitlines()
         assert len(rows) == entry["iterations"][0]
     reference = summary["references"]["gd_sim"]
-    assert reference["drs_steps"] == 240 and reference["real_episodes"] == 0
+    assert reference["drs_steps"] == PENDULUM.budget_of("gd_sim", budget) and reference["real_episodes"] == 0
     assert reference["deploy_episodes"] == [PENDULUM.deploy_episodes] and reference["cost"][0] > 0
     pretrained = json.loads((out / "runs" / "guided_pretrained" / "seed0" / "config.json").read_text())
     assert pretrained["init_from"] == str(out / "runs" / "gd_sim" / "seed0")
