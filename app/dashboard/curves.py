@@ -184,11 +184,23 @@ def _vertical(x: float, color: str, dash: str, width: float = 1.2) -> dict:
     }
 
 
+# Log-axis ticks written out in full: plotly's own label the values between decades by their first digit
+# only, so a plot from 2.5 to 25 read "2" at its top (for 20).
+LOG_TICKS = tuple(m * 10**e for e in range(-2, 4) for m in (1, 1.5, 2, 3, 4, 6, 8))
+
+
 def y_axis(shown: Sequence[Shown]) -> dict:
     """Log scale when every cost shown is positive (the pendulum's), else linear (robots' are negative)."""
     costs = [c for entry in shown for c in entry.curve.costs[entry.start :] if math.isfinite(c)]
     if costs and min(costs) > 0:
-        return {"type": "log", "title": {"text": "cost (log scale)"}}
+        low, high = min(costs) / 1.5, max(costs) * 1.5  # the ticks a view of these costs can show
+        ticks = [value for value in LOG_TICKS if low <= value <= high]
+        return {
+            "type": "log",
+            "title": {"text": "cost (log scale)"},
+            "tickvals": ticks,
+            "ticktext": [f"{value:g}" for value in ticks],
+        }
     return {"type": "linear", "title": {"text": "cost"}}
 
 

@@ -99,6 +99,19 @@ def test_a_figure_after_2000_iterations_is_no_larger_than_after_100():
     assert max(ys) == 400.0 and min(ys) == pytest.approx(min(costs), rel=1e-3)
 
 
+def test_a_log_cost_axis_labels_its_ticks_in_full():
+    """Plotly labels the values between decades by their first digit: 20 read "2" at the top of a pendulum
+    plot. The axis names its ticks itself, only those a view of the costs shown can reach."""
+    axis = cost_figure([Shown(curve_of([18.0, 9.0, 4.0, 2.6]), "#1f77b4")], "pendulum", compiling=False)[
+        "layout"
+    ]["yaxis"]
+    assert axis["type"] == "log"
+    assert axis["ticktext"] == ["2", "3", "4", "6", "8", "10", "15", "20"]
+    assert axis["tickvals"] == pytest.approx([2, 3, 4, 6, 8, 10, 15, 20])
+    robot = cost_figure([Shown(curve_of([-0.2, -0.3]), "#1f77b4")], "robotB", compiling=False)
+    assert robot["layout"]["yaxis"]["type"] == "linear" and "tickvals" not in robot["layout"]["yaxis"]
+
+
 def test_markers_follow_the_clear_and_compiling_is_said():
     curve = curve_of([5.0] * 30)
     curve.mark("α 0.544 → 1", backend=False)
