@@ -209,18 +209,18 @@ def new_runs(runs_dir: Path, known: set[Path], count: int, rows: int) -> list[Pa
     while time.monotonic() < deadline:
         made = sorted(set(runs_dir.glob("*/")) - known)
         logs = [path / "log.jsonl" for path in made]
-        if len(made) >= count and all(
-            log.exists() and len(log.read_text().splitlines()) >= rows for log in logs
-        ):
+        # Complete rows only: the trainer may be appending the next one.
+        if len(made) >= count and all(log.exists() and log.read_text().count("\n") >= rows for log in logs):
             return made
         time.sleep(0.2)
     raise AssertionError(f"{count} new runs with {rows} rows never appeared under {runs_dir}")
 
 
 def last_row(run: Path) -> tuple[dict, dict]:
-    return json.loads(run.joinpath("log.jsonl").read_text().splitlines()[-1]), json.loads(
-        run.joinpath("config.json").read_text()
-    )
+    """The run's last complete log row (the trainer may be appending the next one) and its config."""
+    text = run.joinpath("log.jsonl").read_text()
+    complete = text[: text.rfind("\n") + 1].splitlines()
+    return json.loads(complete[-1]), json.loads(run.joinpath("config.json").read_text())
 
 
 @pytest.mark.slow
