@@ -29,8 +29,8 @@ PHASES = ("surrogate", "ask", "episodes", "tell")
 
 
 def _paths() -> dict[str, dict]:
-    """Per path: the trainer's arguments and the reality model's plant."""
-    from sims.reality.pendulum_plant import PendulumPlant, ReferencePlant
+    """Per path: the trainer's arguments and the reality model's plant (None: the one the trainer builds)."""
+    from sims.reality.pendulum_plant import ReferencePlant
     from sims.reality.pools import PoolSettings
 
     return {
@@ -40,16 +40,18 @@ def _paths() -> dict[str, dict]:
         },
         "now (adjoint, episodes over the cores)": {
             "trainer": {"gradient": "adjoint", "pool": None},
-            "plant": PendulumPlant,
+            "plant": None,
         },
     }
 
 
-def _with_plant(trainer, plant: type, pool) -> object:
-    """``trainer`` evaluating on a reality pendulum of its settings built with ``plant``."""
+def _with_plant(trainer, plant: type | None, pool) -> object:
+    """``trainer`` evaluating on a reality pendulum of its settings built with ``plant`` (None: as it is)."""
     from app.backends import RealityBackend
     from sims.reality.pendulum import RealityPendulum
 
+    if plant is None:
+        return trainer
     config = trainer.config
     model = RealityPendulum(gap=config.gap, seed=config.seed, pool=pool, plant=plant)
     trainer.switch_backend(RealityBackend("reality", model), config)

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from optimizers.guided_es import GuidedES, orthonormal_basis
+from optimizers.surrogates import host_cosine
 from optimizers.vanilla_es import VanillaES
 
 TINY = 1e-12  # relative length under which a direction is taken to be absent
@@ -143,7 +144,7 @@ def iteration_plane(
     sigma = strategy.hyper.sigma
     if isinstance(strategy, GuidedES):
         rank = int(state.subspace_rank)
-        sampling = guided_sampling(sigma, float(state.alpha), np.asarray(state.surrogate_history), rank)
+        sampling = guided_sampling(sigma, float(state.alpha), state.surrogate_history, rank)
         surrogate = surrogate_gradient if bool(state.surrogate_valid) and rank > 0 else None
     else:
         sampling, surrogate = isotropic_sampling(sigma, candidates.shape[1]), None
@@ -181,10 +182,10 @@ def _in_plane(frame: np.ndarray, vector: np.ndarray) -> float | None:
 
 
 def _angle(first: np.ndarray, second: np.ndarray) -> float | None:
-    norms = float(np.linalg.norm(first) * np.linalg.norm(second))
-    if norms == 0 or not math.isfinite(norms):
+    cosine = host_cosine(first, second)  # NaN where a length is zero or not finite
+    if math.isnan(cosine):
         return None
-    return math.degrees(math.acos(max(-1.0, min(1.0, float(first @ second) / norms))))
+    return math.degrees(math.acos(max(-1.0, min(1.0, cosine))))
 
 
 def _rounded(values: np.ndarray) -> list:

@@ -76,11 +76,8 @@ class Lane:
             opacity=style.get("opacity"),
         )
         self.springs = scene.add_line_segments(
-            f"{name}/springs", self._segments(rest), PASSIVE, thickness=0.007
+            f"{name}/springs", _springs(rest, self.anchors), PASSIVE, thickness=0.007
         )
-
-    def _segments(self, points_3d: np.ndarray) -> np.ndarray:
-        return _springs(points_3d, self.anchors)
 
     def draw(self, replay: Replay | None, frame: int) -> np.ndarray | None:
         """Show ``replay`` at ``frame``; the points drawn, in the lane's frame (None when hidden)."""
@@ -90,7 +87,7 @@ class Lane:
         step = frame % replay.steps
         points = to_3d(replay.points[step], self.depth)
         self.masses.batched_positions = points
-        self.springs.points = self._segments(points)
+        self.springs.points = _springs(points, self.anchors)
         self.springs.colors = spring_colors(replay.stretch[step], self.faded)
         return points
 

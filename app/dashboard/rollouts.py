@@ -8,7 +8,7 @@ on the trainer's backend, whose episode counter decides the training noise.
 
 After Step (the run paused), the 2P policies the iteration evaluated (θ ± ε_i) are rolled out too, on
 the evaluation backend's model, and drawn as faint ghosts: the pair is published first, the candidates
-follow once their rollouts are done (a fraction of a second on the pendulum, about a second on robotB).
+follow once their rollouts are done (0.2 s for the pendulum's 12 on its reality model here).
 
 During a race every leg's centroid is drawn (``latest_race``), one rollout at a time, round robin, at
 the rate of one rollout pair outside a race; ghosts are not drawn then. The thread runs at a lower CPU
