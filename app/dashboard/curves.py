@@ -130,7 +130,8 @@ def curve_traces(shown: Shown, extent: float) -> list[dict]:
         },
         {
             "type": "scatter",
-            "mode": "lines",
+            # A line needs two points: after the first Step the run's one cost is drawn as a dot.
+            "mode": "lines" if len(median_x) > 1 else "markers",
             "x": median_x,
             "y": median_y,
             "name": curve.label,

@@ -20,6 +20,7 @@ from app.dashboard.curves import (
     FigureJSON,
     Shown,
     cost_figure,
+    curve_traces,
     min_max_decimated,
 )
 from app.dashboard.plane_panel import plane_figure
@@ -110,6 +111,14 @@ def test_a_log_cost_axis_labels_its_ticks_in_full():
     assert axis["tickvals"] == pytest.approx([2, 3, 4, 6, 8, 10, 15, 20])
     robot = cost_figure([Shown(curve_of([-0.2, -0.3]), "#1f77b4")], "robotB", compiling=False)
     assert robot["layout"]["yaxis"]["type"] == "linear" and "tickvals" not in robot["layout"]["yaxis"]
+
+
+def test_a_run_of_one_iteration_is_drawn_as_a_dot():
+    """After the first Step there is one cost: a line of one point would draw nothing."""
+    (_, median) = curve_traces(Shown(curve_of([-0.2063]), "#1f77b4"), 17)
+    assert median["mode"] == "markers" and median["y"] == [-0.2063]
+    (_, longer) = curve_traces(Shown(curve_of([-0.2063, -0.21]), "#1f77b4"), 34)
+    assert longer["mode"] == "lines"
 
 
 def test_markers_follow_the_clear_and_compiling_is_said():
