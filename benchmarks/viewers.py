@@ -81,8 +81,18 @@ def message_types(window: bytes, sizes: bool = False) -> list[tuple[str, int]]:
         window[16 : 16 + compressed_size], max_output_size=MESSAGE_LIMIT
     )
     decoded = msgspec.msgpack.decode(inner)
-    types = [(m["type"], len(msgspec.msgpack.encode(m)) if sizes else 0) for m in decoded["messages"]]
-    return [*types, (BINARY, sum(decoded["binaryBufferLengths"]))] if sizes else types
+    if not sizes:
+        return [(m["type"], 0) for m in decoded["messages"]]
+    types = [(_itemised(m), len(msgspec.msgpack.encode(m))) for m in decoded["messages"]]
+    return [*types, (BINARY, sum(decoded["binaryBufferLengths"]))]
+
+
+def _itemised(message: dict) -> str:
+    """A message's type, with the properties an update message carries ("GuiUpdateMessage: content")."""
+    updates = message.get("updates")
+    if not isinstance(updates, dict):
+        return message["type"]
+    return f"{message['type']}: {', '.join(sorted(updates))}"
 
 
 async def _view(url: str, counts: ViewerCounts, connected: list, index: int, itemise: bool) -> None:
@@ -100,7 +110,7 @@ async def _view(url: str, counts: ViewerCounts, connected: list, index: int, ite
                 counts.scene_windows += updates_scene(window)
                 continue
             types = message_types(window, sizes=True)
-            counts.scene_windows += any(name == SCENE_MESSAGE for name, _ in types)
+            counts.scene_windows += any(name.startswith(SCENE_MESSAGE) for name, _ in types)
             for name, size in types:
                 counts.by_type[name] = counts.by_type.get(name, 0) + size
 

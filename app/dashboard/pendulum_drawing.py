@@ -27,6 +27,10 @@ PIVOT_HEIGHT = 0.45
 ROD_LENGTH = 2 * DEFAULT_MODEL.com_distance
 REACH = ROD_LENGTH + 0.06
 TRAIL_STEPS = 40  # 0.4 s of the tip's path at the pendulum's 10 ms step
+# One trail point every this many steps: the trail is resent with every scene update (the bulk of what a
+# viewer receives), and 20 ms chords of the tip's arc draw as smooth a curve as 10 ms ones.
+TRAIL_STRIDE = 2
+TRAIL_POINTS = TRAIL_STEPS // TRAIL_STRIDE
 GHOST_DEPTH = 0.09  # the ghost swings this far behind the solid one, over the same pivot
 CANDIDATE_DEPTH = 0.045  # the step's perturbed policies swing between the two
 BACKGROUND = np.array([245, 245, 245])
@@ -173,7 +177,7 @@ class PendulumDrawing:
             for role, height in (("solid", 0.05), ("ghost", 0.09), ("candidates", 0.13))
         }
         self.candidates = CandidateGhosts(scene, "/pendulum/candidates", candidate_rod)
-        segments = np.zeros((TRAIL_STEPS - 1, 2, 3))
+        segments = np.zeros((TRAIL_POINTS - 1, 2, 3))
         self.trail = scene.add_line_segments("/pendulum/trail", segments, TRAIL_COLOR, thickness=0.005)
         self.camera = side_view(
             (0.0, 0.0, PIVOT_HEIGHT - 0.05),
@@ -200,16 +204,16 @@ class PendulumDrawing:
             self.captions["candidates"].text = candidates_caption(pair)
 
     def _draw_trail(self, angles: np.ndarray, frame: int) -> None:
-        recent = angles[max(0, frame - TRAIL_STEPS + 1) : frame + 1]
+        recent = angles[frame::-TRAIL_STRIDE][:TRAIL_POINTS][::-1]
         tips = np.stack(
             [ROD_LENGTH * np.cos(recent), np.zeros_like(recent), PIVOT_HEIGHT + ROD_LENGTH * np.sin(recent)],
             -1,
         )
         if len(tips) < 2:
             tips = np.repeat(tips[:1], 2, axis=0)
-        segments = np.zeros((TRAIL_STEPS - 1, 2, 3)) + tips[-1]
+        segments = np.zeros((TRAIL_POINTS - 1, 2, 3)) + tips[-1]
         segments[-(len(tips) - 1) :] = np.stack([tips[:-1], tips[1:]], axis=1)
-        fade = np.linspace(0.0, 1.0, TRAIL_STEPS)[:, None]
+        fade = np.linspace(0.0, 1.0, TRAIL_POINTS)[:, None]
         colors = (BACKGROUND * (1 - fade) + TRAIL_COLOR * fade).astype(np.uint8)
         self.trail.points = segments
         self.trail.colors = np.stack([colors[:-1], colors[1:]], axis=1)

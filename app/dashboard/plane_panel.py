@@ -1,5 +1,7 @@
-"""The search-plane panel: what one Guided-ES iteration did, redrawn after every iteration from the plane
-the trainer recorded (``optimizers.plane``, the ``plane`` of each log row).
+"""The search-plane panel: what one Guided-ES iteration did, redrawn from the plane the trainer recorded
+(``optimizers.plane``, the ``plane`` of each log row) after an iteration, at most every
+``PLANE_INTERVAL_S`` (a Step shows its plane at once; while training runs, a plane redrawn five times a
+second could not be read, and every viewer would receive each one).
 
 In the plane of e1 (the surrogate's descent direction) and e2 (the estimate's part orthogonal to it), drawn
 to scale on both axes: the 2P perturbations as points (filled θ+ε, open θ−ε), the 1-σ ellipse of the
@@ -12,6 +14,7 @@ perturbations' energy into the subspace: the ellipse stretches along e1 and thin
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import viser
@@ -22,6 +25,7 @@ from app.dashboard.runs import RunCurve
 from app.dashboard.state import Snapshot
 
 ELLIPSE_POINTS = 64
+PLANE_INTERVAL_S = 1.0
 SURROGATE_COLOR, ESTIMATE_COLOR, STEP_COLOR = "#2ca02c", "#d62728", "#222222"
 SAMPLE_COLOR, ELLIPSE_COLOR = "#1f77b4", "rgba(31,119,180,0.15)"
 FULL_COLOR, SUBSPACE_COLOR = "#9ecae1", "#74c476"
@@ -213,8 +217,9 @@ def plane_source(snapshot: Snapshot) -> tuple[RunCurve, str] | None:
 
 class SearchPlanePanel:
     """A tab of the learning panel (``panel``), beside the curves rather than over the 3D view; redrawn
-    whenever a new iteration's plane arrives. The α slider stays in view on the right, so moving it and
-    pressing Step shows the ellipse change."""
+    when a new iteration's plane arrives, at most every ``PLANE_INTERVAL_S`` (the refresher calls again
+    within its period, so the newest plane is drawn soon after training pauses). The α slider stays in
+    view on the right, so moving it and pressing Step shows the ellipse change."""
 
     def __init__(self, server: viser.ViserServer, panel: viser.PanelHandle):
         gui = server.gui
@@ -223,6 +228,7 @@ class SearchPlanePanel:
             self.plot = gui.add_plotly(FigureJSON(self._empty("waiting for the first iteration")), aspect=0.9)
             gui.add_markdown(EXPLANATION)
         self._drawn: tuple | None = None
+        self._drawn_at = -math.inf
 
     @staticmethod
     def _empty(note: str) -> dict:
@@ -237,9 +243,9 @@ class SearchPlanePanel:
             return
         curve, algo = source
         key = (curve.number, len(curve.iterations), algo)
-        if key == self._drawn:
+        if key == self._drawn or time.monotonic() - self._drawn_at < PLANE_INTERVAL_S:
             return
-        self._drawn = key
+        self._drawn, self._drawn_at = key, time.monotonic()
         if curve.plane is None:
             note = (
                 "compiling… the first iteration builds the simulator"
