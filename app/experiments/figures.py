@@ -113,15 +113,20 @@ def _line(figure: go.Figure, y: float, text: str, dash: str, colour: str, col: i
     )
 
 
-def write_figure(figure: go.Figure, stem: Path) -> list[str]:
-    """Write ``stem``.html and ``stem``.png; returns the problems (empty when both were written)."""
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    figure.write_html(stem.with_suffix(".html"), include_plotlyjs="directory")
+def write_figures(figures: Mapping[Path, go.Figure]) -> list[str]:
+    """Write each ``stem``.html and ``stem``.png (one kaleido session for all the PNGs: each session
+    starts a browser, seconds apiece); returns the problems (empty when every file was written)."""
+    import plotly.io
+
+    for stem, figure in figures.items():
+        stem.parent.mkdir(parents=True, exist_ok=True)
+        figure.write_html(stem.with_suffix(".html"), include_plotlyjs="directory")
+    images = [stem.with_suffix(".png") for stem in figures]
     try:
-        figure.write_image(stem.with_suffix(".png"), scale=1)
-    except Exception as error:  # kaleido or its browser missing: the HTML still holds the figure
+        plotly.io.write_images(list(figures.values()), images, scale=1)
+    except Exception as error:  # kaleido or its browser missing: the HTML still holds the figures
         return [
-            f"{stem.with_suffix('.png')} not written ({type(error).__name__}: {error}); "
+            f"{', '.join(map(str, images))} not written ({type(error).__name__}: {error}); "
             "install kaleido and Debian's chromium for PNG figures"
         ]
     return []

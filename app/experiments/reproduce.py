@@ -176,13 +176,14 @@ def finished_runs(specs: list[RunSpec]) -> list[RunOutcome]:
 def write_outputs(experiment: Experiment, summary: dict, out: Path) -> list[str]:
     """summary.json, results.md and the figures (the rig cost's too, where there is one); returns the
     problems of the figures, if any."""
-    from app.experiments.figures import learning_curves, write_figure
+    from app.experiments.figures import learning_curves, write_figures
 
     out.mkdir(parents=True, exist_ok=True)
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
     (out / TABLE_FILE).write_text(markdown_table(experiment, summary))
-    problems = write_figure(learning_curves(summary, experiment.cost_label), out / FIGURE_STEM)
+    figures = {out / FIGURE_STEM: learning_curves(summary, experiment.cost_label)}
     if experiment.rig_threshold is not None:
-        figure = learning_curves(summary, experiment.rig_cost_label, metric="rig_cost")
-        problems += write_figure(figure, out / RIG_FIGURE_STEM)
-    return problems
+        figures[out / RIG_FIGURE_STEM] = learning_curves(
+            summary, experiment.rig_cost_label, metric="rig_cost"
+        )
+    return write_figures(figures)

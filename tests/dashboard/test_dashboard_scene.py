@@ -203,9 +203,13 @@ def test_a_race_draws_its_three_legs_side_by_side_in_their_colours(tmp_path):
         assert [leg.algo for leg in legs] == ["guided", "vanilla", "cma"]
         assert [leg.label for leg in legs] == ["Guided-ES", "Vanilla-ES", "CMA-ES"]
         assert len(drawing.rigs) == 3 and len({rig.offset_x for rig in drawing.rigs}) == 3
-        assert all(
-            caption.text.startswith(leg.label) for caption, leg in zip(drawing.captions, legs, strict=True)
-        )
+        # The captions are written by the scene's next frame after the drawing was made.
+        assert wait_until(
+            lambda: all(
+                caption.text.startswith(leg.label)
+                for caption, leg in zip(drawing.captions, legs, strict=True)
+            )
+        ), [caption.text for caption in drawing.captions]
         assert set(RACE_COLORS) == {leg.algo for leg in legs}
         # Each leg's replay follows its own training; once the race is over the scene shows the run again.
         first = {leg.label: leg.replay for leg in legs}
