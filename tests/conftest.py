@@ -4,7 +4,8 @@ JAX compilation cache for the run.
 The cache lives in pytest's cache directory (``.pytest_cache/d/jax``, so a clean clone starts cold) and
 reaches the subprocesses the tests start through ``GES_DRS_COMPILE_CACHE`` (``app.compile_cache``): the
 CLI and dashboard processes that many tests launch compile the same programs, and each then reads them
-back instead of compiling again. A ``GES_DRS_COMPILE_CACHE`` already set (``off`` included) is kept.
+back instead of compiling again. A ``GES_DRS_COMPILE_CACHE`` already set (``off`` included) is kept:
+``.ci/run`` sets one that outlives the clone, so that CI's runs on one machine share their programs.
 """
 
 from __future__ import annotations
