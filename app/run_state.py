@@ -125,3 +125,10 @@ def with_initial_policy(task: Task, init_from: str | None) -> Task:
             f"--init-from {init_from}: its policy has shape {theta.shape}, this task's {task.theta0.shape}"
         )
     return dataclasses.replace(task, theta0=theta)
+
+
+def run_finished(config: TrainConfig, counters: Counters) -> bool:
+    """Done when ``iterations`` are, or when the next iteration would spend past the episode budget."""
+    budget = config.episodes_budget
+    over_budget = budget is not None and counters.episodes + config.episodes_per_iteration > budget
+    return counters.iteration >= config.iterations or over_budget

@@ -38,6 +38,7 @@ from app.run_state import (
     check_fits,
     checkpoint_scalar,
     resumed_config,
+    run_finished,
     with_initial_policy,
 )
 from app.tasks import Task, make_task
@@ -192,9 +193,7 @@ class Trainer:
     @property
     def finished(self) -> bool:
         """Done when ``iterations`` are, or when the next iteration would spend past the episode budget."""
-        budget = self.config.episodes_budget
-        over_budget = budget is not None and self.episodes + self.config.episodes_per_iteration > budget
-        return self.iteration >= self.config.iterations or over_budget
+        return run_finished(self.config, self.counters)
 
     def run(self, on_record: Callable[[dict], None] | None = None) -> list[dict]:
         """Iterate until ``config.iterations`` or the episode budget is reached."""

@@ -13,11 +13,10 @@ from pathlib import Path
 
 from app.errors import ConfigError
 from app.experiments.protocol import Experiment, get_experiment
-from app.experiments.runs import Deployment, RunOutcome, RunSpec, read_deployment
+from app.experiments.runs import Deployment, RunOutcome, RunSpec, finished_outcome
 from app.experiments.summary import summarize
 from app.experiments.sweep import SweepOptions, run_with_progress
 from app.experiments.table import markdown_table
-from app.run_dir import RunDirectory
 from optimizers.hyperparameters import require_count
 
 SUMMARY_FILE = "summary.json"
@@ -155,22 +154,8 @@ def reproduce(experiment: Experiment, command: ReproduceCommand) -> int:
 
 
 def finished_runs(specs: list[RunSpec]) -> list[RunOutcome]:
-    """The runs of ``specs`` that are finished (their trainer would start no further iteration; a sim-only
-    run also deployed); nothing is run or changed."""
-    outcomes = []
-    for spec in specs:
-        if not spec.directory.is_dir():
-            continue
-        rows = RunDirectory(spec.directory).read_log()
-        if spec.deploy is not None:
-            deployed = read_deployment(spec)
-            if deployed is not None and len(rows) >= spec.config.iterations:
-                outcomes.append(RunOutcome(spec, rows, skipped=True, wall_time=0.0, deployed=deployed))
-            continue
-        budget = spec.config.episodes_budget
-        if rows and rows[-1]["episodes"] + spec.config.episodes_per_iteration > budget:
-            outcomes.append(RunOutcome(spec, rows, skipped=True, wall_time=0.0))
-    return outcomes
+    """The runs of ``specs`` that are finished (``finished_outcome``); nothing is run or changed."""
+    return [outcome for outcome in map(finished_outcome, specs) if outcome is not None]
 
 
 def write_outputs(experiment: Experiment, summary: dict, out: Path) -> list[str]:

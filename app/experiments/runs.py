@@ -17,6 +17,7 @@ import numpy as np
 
 from app.config import TrainConfig
 from app.run_dir import CONFIG_FILE, RunDirectory, RunError, json_safe
+from app.run_state import Counters, resumed_config, run_finished
 from sims.reality.pools import PoolSettings
 
 DEPLOYMENT_FILE = "deployment.json"
@@ -126,6 +127,30 @@ def deploy(spec: RunSpec, trainer) -> dict:
     temporary.write_text(json.dumps(safe, indent=1) + "\n")
     temporary.replace(path)
     return json.loads(path.read_text())
+
+
+def finished_outcome(spec: RunSpec) -> RunOutcome | None:
+    """``spec``'s outcome read back from its directory if the run there is finished, else None; nothing
+    runs or changes. Finished: its checkpoint has ``spec``'s settings, sits at the log's last row and
+    leaves no iteration to start, and a sim-only run has its deployment. A sweep run again thus reports
+    its finished runs at once, instead of starting a worker (and JAX) for each to find it done; anything
+    else, a damaged directory included, is left to ``execute_run``, which says what is wrong."""
+    if not (spec.directory / CONFIG_FILE).exists():
+        return None
+    try:
+        run_dir, checkpoint = RunDirectory.open(spec.directory)
+        if checkpoint is None or resumed_config(run_dir, checkpoint) != spec.config:
+            return None
+        counters = Counters.from_arrays(checkpoint, run_dir.checkpoint_path)
+    except RunError:
+        return None
+    rows = run_dir.read_log()
+    deployed = read_deployment(spec) if spec.deploy is not None else None
+    if len(rows) != counters.iteration or not run_finished(spec.config, counters):
+        return None
+    if spec.deploy is not None and deployed is None:
+        return None
+    return RunOutcome(spec, rows, skipped=True, wall_time=0.0, deployed=deployed)
 
 
 def read_deployment(spec: RunSpec) -> dict | None:

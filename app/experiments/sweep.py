@@ -15,7 +15,7 @@ from app.experiments.executors import (
     RunRetry,
     run_all,
 )
-from app.experiments.runs import RunOutcome, RunSpec
+from app.experiments.runs import RunOutcome, RunSpec, finished_outcome
 from app.progress import Progress
 from sims.reality.pools import usable_cores
 
@@ -66,7 +66,8 @@ def run_with_progress(
     execution: Execution,
     better: Callable[[float, float], bool] = lambda a, b: a < b,
 ) -> tuple[list[RunOutcome], list[RunFailure]]:
-    """Run ``specs``, stage by stage (``stages``); a run whose starting run failed fails without running.
+    """Run ``specs``, stage by stage (``stages``); a run whose starting run failed fails without running,
+    and one already finished (``finished_outcome``) is reported at once.
     The display shows runs done of all, failures, retries, the best centroid cost so far and an ETA."""
     progress = Progress(len(specs))
     started = time.perf_counter()
@@ -95,7 +96,11 @@ def run_with_progress(
         progress.update(done, status)
 
     progress.update(0, f"runs over {execution.where}")
-    for stage in stages(specs):
+    finished = [outcome for outcome in map(finished_outcome, specs) if outcome is not None]
+    for outcome in finished:
+        report(outcome)
+    done = {outcome.spec.directory for outcome in finished}
+    for stage in stages([spec for spec in specs if spec.directory not in done]):
         failed = {failure.spec.directory for failure in failures}
         for spec in stage:
             if spec.starts_from in failed:

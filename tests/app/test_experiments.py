@@ -4,6 +4,7 @@ real reality model, real worker processes killed for real; tiny budgets)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -18,9 +19,10 @@ from app.errors import ConfigError
 from app.experiments.executors import Execution, RunFailure, RunRetry, run_all
 from app.experiments.protocol import MASS_SPRING, PENDULUM, get_experiment
 from app.experiments.reproduce import ReproduceCommand, plan
-from app.experiments.runs import RunOutcome, execute_run
-from app.experiments.sweep import stages
+from app.experiments.runs import RunOutcome, execute_run, finished_outcome
+from app.experiments.sweep import run_with_progress, stages
 from app.experiments.tune import OPTIMIZERS, TuneCommand, sample_settings, score
+from app.run_dir import RunDirectory
 from sims.reality.pools import PoolSettings, ProcessPool, make_pool
 from tests.support import (
     DIES_ALWAYS,
@@ -312,3 +314,28 @@ def test_interrupted_local_sweep_skips_finished_runs_and_continues_partial_ones(
     assert finished_log.stat().st_mtime_ns == finished_mtime and log_lines(finished) == finished_lines
     assert log_lines(partial)[:1] == partial_lines and len(log_lines(partial)) == 2
     assert [row["iteration"] for row in outcomes[1].rows] == [0, 1]
+
+
+def test_a_sweep_run_again_reports_its_finished_runs_without_running_them(tmp_path, monkeypatch):
+    finished, partial = (tiny_pendulum_run("vanilla", tmp_path / f"seed{seed}", seed) for seed in (0, 1))
+    leave_interrupted(finished, partial)
+    outcome = finished_outcome(finished)
+    assert (
+        outcome is not None
+        and outcome.skipped
+        and outcome.rows == RunDirectory(finished.directory).read_log()
+    )
+    assert finished_outcome(partial) is None  # its budget is not spent
+    other = dataclasses.replace(finished, config=finished.config.replace(sigma=finished.config.sigma * 2))
+    assert finished_outcome(other) is None  # other settings: execute_run says so
+    handed = []
+
+    def recording_run_all(specs, execution, report):
+        handed.extend(spec.seed for spec in specs)
+        return run_all(specs, execution, report)
+
+    monkeypatch.setattr("app.experiments.sweep.run_all", recording_run_all)
+    outcomes, failures = run_with_progress([finished, partial], Execution(jobs=1))
+    assert handed == [1] and not failures
+    by_seed = {result.spec.seed: result for result in outcomes}
+    assert by_seed[0].rows == outcome.rows and [row["iteration"] for row in by_seed[1].rows] == [0, 1]
