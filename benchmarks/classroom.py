@@ -6,7 +6,8 @@ The dashboard runs in this process on its defaults; the viewers (``benchmarks.vi
 in one run so that they share the machine's load:
 
 1. no viewer: iterations/s;
-2. the viewers connect (the first window carries the scene and plotly.js; not timed);
+2. the viewers connect: not timed, until each has its control panel and its first windows (the scene and
+   plotly.js) are through (the seconds this took are printed);
 3. early: iterations/s, and per viewer its scene updates/s and bytes/s;
 4. late, once the run has done ``--late-iterations``: the same again, to show that the traffic stays flat
    as the curves grow;
@@ -33,7 +34,11 @@ from app.errors import ConfigError
 from benchmarks.timing import markdown_table
 
 WAIT_S = 900.0
-SETTLE_S = 3.0  # after the viewers connected: the first windows (plotly.js, the scene) are through
+SETTLE_S = 3.0  # after the viewers left: the server has closed their connections
+# After the viewers connected, the early phase waits until their first windows are through (plotly.js
+# alone is 3.6 MB to each): until a second brings them less than this each, against ~35 kB/s steady.
+REPLAYED_BYTES_PER_S = 200_000
+REPLAY_WAIT_S = 120.0
 
 
 @dataclass(frozen=True)
@@ -167,6 +172,22 @@ def _viewer_phase(dashboard, viewers, iterations: int, threads: dict[str, int]) 
     }
 
 
+def _wait_joined(dashboard, viewers, count: int) -> float:
+    """Seconds until every viewer has its control panel (the server builds one per connection) and a
+    second brings each less than ``REPLAYED_BYTES_PER_S`` (its initial replay, plotly.js and the scene,
+    is through); at most ``REPLAY_WAIT_S``."""
+    started = time.perf_counter()
+    _, before, _, _ = viewers.counts()
+    while time.perf_counter() - started < REPLAY_WAIT_S:
+        time.sleep(1.0)
+        _, after, _, _ = viewers.counts()
+        received = max(end.bytes - start.bytes for start, end in zip(before, after, strict=True))
+        if dashboard.client_count() >= count and received < REPLAYED_BYTES_PER_S:
+            break
+        before = after
+    return time.perf_counter() - started
+
+
 def measure(benchmark: ClassroomBenchmark) -> dict:
     from app.dashboard import Dashboard, PresenterGate, TrainingSession
     from app.dashboard.choices import DASHBOARD_DEFAULTS
@@ -188,7 +209,7 @@ def measure(benchmark: ClassroomBenchmark) -> dict:
             viewers = ViewerProcess(dashboard.port, benchmark.viewers)
             try:
                 viewers.wait_connected(WAIT_S)
-                time.sleep(SETTLE_S)
+                results["join_s"] = _wait_joined(dashboard, viewers, benchmark.viewers + 1)
                 results["control_panels"] = dashboard.client_count()
                 results["early"] = _viewer_phase(dashboard, viewers, benchmark.iterations, threads)
                 session.wait_until(lambda s: len(s.runs[-1].costs) >= benchmark.late_iterations, WAIT_S)
@@ -264,6 +285,11 @@ def run(benchmark: ClassroomBenchmark) -> int:
             "",
         ],
         ["control panels (viewers counted as clients)", str(results["control_panels"]), ""],
+        [
+            "seconds until all had joined (panels built, replays through)",
+            f"{results['join_s']:.0f}",
+            "",
+        ],
     ]
     print(
         f"classroom: dashboard defaults on {benchmark.env}, {viewers} viewers + 1 that never reads, "
