@@ -18,7 +18,7 @@ import viser
 from app.dashboard.rollouts import Replay, ReplayPair
 
 CHEAPER, DEARER = np.array([40, 160, 70]), np.array([215, 60, 50])
-BACKGROUND = np.array([245, 245, 245])
+BACKGROUND = np.array([245, 245, 245])  # the scene's: faded colours blend toward it (every drawing's)
 FADE = 0.2  # of the way to the background: faint beside the solid model, still readable
 THICKNESS = 0.006
 

@@ -17,7 +17,7 @@ import numpy as np
 import viser
 
 from app.dashboard.camera import side_view
-from app.dashboard.candidate_drawing import CandidateGhosts, candidates_caption
+from app.dashboard.candidate_drawing import BACKGROUND, CandidateGhosts, candidates_caption
 from app.dashboard.robot_drawing import caption, leg_caption
 from app.dashboard.rollouts import LegReplay, Replay, ReplayPair
 from sims.pendulum_model import DEFAULT_MODEL, energy
@@ -33,7 +33,6 @@ TRAIL_STRIDE = 2
 TRAIL_POINTS = TRAIL_STEPS // TRAIL_STRIDE
 GHOST_DEPTH = 0.09  # the ghost swings this far behind the solid one, over the same pivot
 CANDIDATE_DEPTH = 0.045  # the step's perturbed policies swing between the two
-BACKGROUND = np.array([245, 245, 245])
 TRAIL_COLOR = np.array([240, 120, 20])
 TARGET_COLOR = (30, 160, 60)
 TORQUE_COLOR = (235, 130, 0)

@@ -15,13 +15,12 @@ import numpy as np
 import viser
 
 from app.dashboard.camera import side_view
-from app.dashboard.candidate_drawing import CandidateGhosts, candidates_caption
+from app.dashboard.candidate_drawing import BACKGROUND, CandidateGhosts, candidates_caption
 from app.dashboard.meshes import icosphere
 from app.dashboard.rollouts import LegReplay, Replay, ReplayPair
 from sims.robots import GOAL, GROUND_HEIGHT, get_robot
 
 EXTENDING, CONTRACTING, PASSIVE = np.array([220, 40, 40]), np.array([40, 90, 230]), np.array([150, 150, 150])
-BACKGROUND = np.array([245, 245, 245])
 MASS_RADIUS = 0.009
 GHOST_LANE = 0.22  # the ghost walks in a lane of its own behind the solid robot
 CANDIDATE_LANE = 0.11  # after Step, the iteration's perturbed policies walk between the two
