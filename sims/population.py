@@ -46,7 +46,14 @@ def _chunked(member_fn: Callable, chunk: int):
 def _compiled(member_fn: Callable, chunk: int, devices: tuple) -> Callable:
     run = _chunked(member_fn, chunk)
     if len(devices) == 1:
-        return jax.jit(run)
+        # Padding and the final cut inside the one program: done eagerly they were a dozen dispatches
+        # per call, milliseconds beside a small population's rollouts.
+        def padded_run(batch):
+            size = jax.tree.leaves(batch)[0].shape[0]
+            out = run(_pad_to_multiple(batch, min(chunk, size)))
+            return jax.tree.map(lambda a: a[:size], out)
+
+        return jax.jit(padded_run)
     mesh = Mesh(np.array(devices), (_AXIS,))
     spec = PartitionSpec(_AXIS)
     # check_vma=False: the simulators' scans start from constant initial states, which shard_map's
@@ -72,6 +79,8 @@ def map_population(member_fn: Callable, batch, *, chunk: int = DEFAULT_CHUNK, de
     # 2,800 against 4,000.
     devices = devices[: max(1, min(len(devices), size // (MIN_CHUNKS_PER_DEVICE * chunk)))]
     width = min(chunk, -(-size // len(devices)))
+    if len(devices) == 1:
+        return _compiled(member_fn, width, devices)(batch)
     padded = _pad_to_multiple(batch, width * len(devices))
     out = _compiled(member_fn, width, devices)(padded)
     return jax.tree.map(lambda a: a[:size], out)
