@@ -27,9 +27,10 @@ PIVOT_HEIGHT = 0.45
 ROD_LENGTH = 2 * DEFAULT_MODEL.com_distance
 REACH = ROD_LENGTH + 0.06
 TRAIL_STEPS = 40  # 0.4 s of the tip's path at the pendulum's 10 ms step
-# One trail point every this many steps: the trail is resent with every scene update (the bulk of what a
-# viewer receives), and 20 ms chords of the tip's arc draw as smooth a curve as 10 ms ones.
-TRAIL_STRIDE = 2
+# One trail point every this many steps. The trail is resent with every scene update (the bulk of what a
+# viewer receives); a point every 2 steps halved that, but in Chromium's software renderer the trail then
+# lagged behind the bob in most screenshots (not seen at 1), so it stays at 1 until that is understood.
+TRAIL_STRIDE = 1
 TRAIL_POINTS = TRAIL_STEPS // TRAIL_STRIDE
 GHOST_DEPTH = 0.09  # the ghost swings this far behind the solid one, over the same pivot
 CANDIDATE_DEPTH = 0.045  # the step's perturbed policies swing between the two
