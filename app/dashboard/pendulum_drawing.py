@@ -27,11 +27,8 @@ PIVOT_HEIGHT = 0.45
 ROD_LENGTH = 2 * DEFAULT_MODEL.com_distance
 REACH = ROD_LENGTH + 0.06
 TRAIL_STEPS = 40  # 0.4 s of the tip's path at the pendulum's 10 ms step
-# One trail point every this many steps. The trail is resent with every scene update (the bulk of what a
-# viewer receives); a point every 2 steps halved that, but in Chromium's software renderer the trail then
-# lagged behind the bob in most screenshots (not seen at 1), so it stays at 1 until that is understood.
-TRAIL_STRIDE = 1
-TRAIL_POINTS = TRAIL_STEPS // TRAIL_STRIDE
+# (Resent with every scene update, it is most of a viewer's bytes; a point every 2 steps halved them, but
+# in Chromium's software renderer the trail then lagged the bob in more frames, so every step is kept.)
 GHOST_DEPTH = 0.09  # the ghost swings this far behind the solid one, over the same pivot
 CANDIDATE_DEPTH = 0.045  # the step's perturbed policies swing between the two
 TRAIL_COLOR = np.array([240, 120, 20])
@@ -177,7 +174,7 @@ class PendulumDrawing:
             for role, height in (("solid", 0.05), ("ghost", 0.09), ("candidates", 0.13))
         }
         self.candidates = CandidateGhosts(scene, "/pendulum/candidates", candidate_rod)
-        segments = np.zeros((TRAIL_POINTS - 1, 2, 3))
+        segments = np.zeros((TRAIL_STEPS - 1, 2, 3))
         self.trail = scene.add_line_segments("/pendulum/trail", segments, TRAIL_COLOR, thickness=0.005)
         self.camera = side_view(
             (0.0, 0.0, PIVOT_HEIGHT - 0.05),
@@ -204,16 +201,16 @@ class PendulumDrawing:
             self.captions["candidates"].text = candidates_caption(pair)
 
     def _draw_trail(self, angles: np.ndarray, frame: int) -> None:
-        recent = angles[frame::-TRAIL_STRIDE][:TRAIL_POINTS][::-1]
+        recent = angles[max(0, frame - TRAIL_STEPS + 1) : frame + 1]
         tips = np.stack(
             [ROD_LENGTH * np.cos(recent), np.zeros_like(recent), PIVOT_HEIGHT + ROD_LENGTH * np.sin(recent)],
             -1,
         )
         if len(tips) < 2:
             tips = np.repeat(tips[:1], 2, axis=0)
-        segments = np.zeros((TRAIL_POINTS - 1, 2, 3)) + tips[-1]
+        segments = np.zeros((TRAIL_STEPS - 1, 2, 3)) + tips[-1]
         segments[-(len(tips) - 1) :] = np.stack([tips[:-1], tips[1:]], axis=1)
-        fade = np.linspace(0.0, 1.0, TRAIL_POINTS)[:, None]
+        fade = np.linspace(0.0, 1.0, TRAIL_STEPS)[:, None]
         colors = (BACKGROUND * (1 - fade) + TRAIL_COLOR * fade).astype(np.uint8)
         self.trail.points = segments
         self.trail.colors = np.stack([colors[:-1], colors[1:]], axis=1)

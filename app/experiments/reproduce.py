@@ -13,7 +13,7 @@ from pathlib import Path
 
 from app.errors import ConfigError
 from app.experiments.protocol import Experiment, get_experiment
-from app.experiments.runs import Deployment, RunOutcome, RunSpec, finished_outcome
+from app.experiments.runs import Deployment, RunSpec, finished_runs
 from app.experiments.summary import summarize
 from app.experiments.sweep import SweepOptions, run_with_progress
 from app.experiments.table import markdown_table
@@ -151,11 +151,6 @@ def reproduce(experiment: Experiment, command: ReproduceCommand) -> int:
         print(f"{prog}: {len(failures)} runs failed; run the same command again to resume", file=sys.stderr)
         return 1
     return 0
-
-
-def finished_runs(specs: list[RunSpec]) -> list[RunOutcome]:
-    """The runs of ``specs`` that are finished (``finished_outcome``); nothing is run or changed."""
-    return [outcome for outcome in map(finished_outcome, specs) if outcome is not None]
 
 
 def write_outputs(experiment: Experiment, summary: dict, out: Path) -> list[str]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -135,22 +136,25 @@ def finished_outcome(spec: RunSpec) -> RunOutcome | None:
     leaves no iteration to start, and a sim-only run has its deployment. A sweep run again thus reports
     its finished runs at once, instead of starting a worker (and JAX) for each to find it done; anything
     else, a damaged directory included, is left to ``execute_run``, which says what is wrong."""
-    if not (spec.directory / CONFIG_FILE).exists():
-        return None
     try:
-        run_dir, checkpoint = RunDirectory.open(spec.directory)
+        run_dir, checkpoint = RunDirectory.open(spec.directory)  # RunError where there is no run
         if checkpoint is None or resumed_config(run_dir, checkpoint) != spec.config:
             return None
         counters = Counters.from_arrays(checkpoint, run_dir.checkpoint_path)
     except RunError:
         return None
     rows = run_dir.read_log()
-    deployed = read_deployment(spec) if spec.deploy is not None else None
     if len(rows) != counters.iteration or not run_finished(spec.config, counters):
         return None
+    deployed = read_deployment(spec) if spec.deploy is not None else None
     if spec.deploy is not None and deployed is None:
         return None
     return RunOutcome(spec, rows, skipped=True, wall_time=0.0, deployed=deployed)
+
+
+def finished_runs(specs: Sequence[RunSpec]) -> list[RunOutcome]:
+    """The runs of ``specs`` that are finished (``finished_outcome``); nothing is run or changed."""
+    return [outcome for outcome in map(finished_outcome, specs) if outcome is not None]
 
 
 def read_deployment(spec: RunSpec) -> dict | None:

@@ -15,7 +15,7 @@ from app.experiments.executors import (
     RunRetry,
     run_all,
 )
-from app.experiments.runs import RunOutcome, RunSpec, finished_outcome
+from app.experiments.runs import RunOutcome, RunSpec, finished_runs
 from app.progress import Progress
 from sims.reality.pools import usable_cores
 
@@ -96,7 +96,7 @@ def run_with_progress(
         progress.update(done, status)
 
     progress.update(0, f"runs over {execution.where}")
-    finished = [outcome for outcome in map(finished_outcome, specs) if outcome is not None]
+    finished = finished_runs(specs)
     for outcome in finished:
         report(outcome)
     done = {outcome.spec.directory for outcome in finished}
