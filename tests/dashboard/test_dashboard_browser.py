@@ -57,10 +57,11 @@ class TestLocalDashboard:
     def test_the_page_loads_and_the_scene_is_not_blank(self, page, dashboard):
         dashboard.wait_for_rows(lambda rows: len(rows) >= 2, timeout=START_S)
         time.sleep(1.5)  # a replay of the latest centroid has reached the scene
-        canvas = page.locator("canvas").first
-        pixels = (
-            np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB")).reshape(-1, 3).astype(int)
-        )
+        # The page's pixels inside the canvas's box: a locator's screenshot first waits for the element to
+        # hold still over two animation frames, which timed out once on a loaded CI machine (28 s).
+        box = page.locator("canvas").first.bounding_box()
+        png = page.screenshot(clip=box, timeout=60_000)
+        pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3).astype(int)
         background = np.median(pixels, axis=0)
         drawn = np.abs(pixels - background).sum(axis=1) > 30
         rod_red = (pixels[:, 0] > 150) & (pixels[:, 1] < 110) & (pixels[:, 2] < 90)
