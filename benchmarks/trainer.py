@@ -25,19 +25,23 @@ from benchmarks.timing import markdown_table
 class TrainerBenchmark:
     """Guided-ES iterations/s on the DRS and the trainer's logging/checkpointing overhead."""
 
-    iterations: int = 30
-    """Timed iterations per loop (after a warm-up of 3)."""
+    iterations: int = 5
+    """Timed iterations per loop and round (after a warm-up of 3); short, so that the three loops of a
+    round meet the machine at the same speed (this VM's speed drifts by ±10 % within seconds)."""
     pairs: int = 20
     """P antithetic pairs."""
     sim_steps: int = 10
     """T_sim of the shooting surrogate."""
-    rounds: int = 3
-    """Each loop is timed this many times, alternating; the median is reported."""
+    rounds: int | None = None
+    """Each loop is timed this many times, alternating; the median round is reported (default: 24 on
+    the DRS, 3 for the dashboard preset, whose iterations are ten times longer)."""
     preset: Literal["drs", "dashboard"] = "drs"
     """drs: the loops above on the DRS; dashboard: the dashboard's default iteration phase by phase,
     against the path of before issue 14 (benchmarks/trainer_dashboard.py; --iterations 10 is plenty)."""
 
     def __post_init__(self) -> None:
+        if self.rounds is None:
+            self.rounds = 24 if self.preset == "drs" else 3
         for name in ("iterations", "pairs", "sim_steps", "rounds"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{flag(name)} must be >= 1, got {getattr(self, name)}")
@@ -117,7 +121,7 @@ def run(config: TrainerBenchmark) -> int:
         )
     print(
         f"Guided-ES, DRS evaluation, P = {config.pairs}, shooting T_sim = {config.sim_steps}: "
-        f"iterations/s, median of {config.rounds} x {config.iterations} iterations"
+        f"iterations/s, median of {config.rounds} alternating rounds of {config.iterations} iterations each"
     )
     header = ["task", "bare ask/tell loop", "trainer", "trainer + log + checkpoint", "overhead vs bare"]
     print(markdown_table(header, rows))
