@@ -13,6 +13,9 @@ instead of flickering as buckets shift (and a figure has 91 to 100 buckets once 
 - a dotted vertical marker at every live change, labelled "α 0.544 → 1, it 724"; orange where the
   evaluation backend changed.
 
+The surrogate–ES cosine is drawn the same way under it, against episodes too (so the two line up),
+with its running mean bold and the band a random direction would stay in (``cosine_figure``).
+
 Figures are plain dicts, serialised once to JSON by ``FigureJSON``: Plotly's own figure objects validate
 every property, which costs more than building these.
 """
@@ -36,6 +39,7 @@ PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e
 SETTINGS_MARKER_COLOR = "#666666"
 BACKEND_MARKER_COLOR = "#e07b00"
 COMPILING = "compiling… the first iteration builds the simulator"
+NO_COSINE = "no cosine now: at α = 1, plain ES asks the simulator for nothing"
 
 
 class FigureJSON:
@@ -101,6 +105,26 @@ def last_per_bucket(xs: Sequence[float], ys: Sequence[float], width: float) -> t
     xs, ys = xs[finite], ys[finite]
     last = [group.stop - 1 for group in _groups(xs, width)]
     return [float(xs[i]) for i in last], [_short(ys[i]) for i in last]
+
+
+def with_gaps(decimate, xs: Sequence[float], ys: Sequence[float], width: float) -> tuple[list, list]:
+    """``decimate`` (``min_max_decimated`` or ``last_per_bucket``) applied to each run of consecutive
+    finite ys, the runs joined by a null, where Plotly breaks the line: iterations without a value (at
+    α = 1 Guided-ES has no surrogate) show as a gap instead of a straight line across them."""
+    xs, ys = np.asarray(xs, float), np.asarray(ys, float)
+    finite = np.isfinite(ys)
+    bounds = [0, *(np.flatnonzero(np.diff(finite.astype(int))) + 1).tolist(), len(ys)]
+    out_x: list = []
+    out_y: list = []
+    for start, stop in itertools.pairwise(bounds):
+        if stop > start and finite[start]:
+            run_x, run_y = decimate(xs[start:stop], ys[start:stop], width)
+            if out_x:
+                out_x.append(None)
+                out_y.append(None)
+            out_x += run_x
+            out_y += run_y
+    return out_x, out_y
 
 
 def _short(value: float) -> float:
@@ -247,24 +271,107 @@ def cost_figure(shown: Sequence[Shown], env_label: str, *, compiling: bool) -> d
 
 
 def cosine_figure(shown: Sequence[Shown], env_label: str) -> dict:
-    """The surrogate–ES cosine against iteration, min–max decimated like the raw costs."""
-    extent = max((entry.curve.iterations[-1] for entry in shown if entry.curve.iterations), default=0)
-    width = bucket_width(extent, POINTS // 2)
+    """The surrogate–ES cosine against episodes, under the cost plot and read like it: faint raw values
+    (min–max decimated), their bold running mean, the live changes marked, and the band a direction
+    unrelated to the simulator's would stay in (±2/√n: a cosine with a random direction of n dimensions
+    has standard deviation 1/√n), so that a class sees at once whether the real episodes confirm the
+    simulator's direction (above the band), contradict it (below) or say nothing (inside)."""
+    extent = max((entry.curve.episodes[-1] for entry in shown if entry.curve.episodes), default=0)
     traces = []
     for entry in shown:
-        cosines = [math.nan if c is None else c for c in entry.curve.cosines[entry.start :]]
-        xs, ys = min_max_decimated(entry.curve.iterations[entry.start :], cosines, width)
-        if xs:
-            traces.append(
-                {
-                    "type": "scatter",
-                    "mode": "lines",
-                    "x": xs,
-                    "y": ys,
-                    "name": f"#{entry.curve.number}",
-                    "line": {"color": entry.color, "width": 1.2},
-                }
-            )
-    figure_layout = layout(f"surrogate–ES gradient cosine · {env_label}", "iteration", f"cosine {env_label}")
-    figure_layout["yaxis"] = {"range": [-1, 1], "title": {"text": "cosine"}}
+        curve, start = entry.curve, entry.start
+        xs = curve.episodes[start:]
+        cosines = [math.nan if c is None else c for c in curve.cosines[start:]]
+        raw_x, raw_y = with_gaps(min_max_decimated, xs, cosines, bucket_width(extent, POINTS // 2))
+        mean_x, mean_y = with_gaps(last_per_bucket, xs, curve.cosine_means[start:], bucket_width(extent))
+        if not raw_x:
+            continue
+        traces += [
+            {
+                "type": "scatter",
+                "mode": "lines",
+                "x": raw_x,
+                "y": raw_y,
+                "line": {"color": entry.color, "width": 1},
+                "opacity": 0.3,
+                "showlegend": False,
+                "hoverinfo": "skip",
+            },
+            {
+                "type": "scatter",
+                "mode": "lines" if len(mean_x) > 1 else "markers",
+                "x": mean_x,
+                "y": mean_y,
+                "name": f"#{curve.number}",
+                "line": {"color": entry.color, "width": 2.5},
+                "hovertemplate": "%{y:.2f} at %{x} episodes<extra>mean</extra>",
+            },
+        ]
+    shapes, annotations = marker_shapes(shown)
+    parameters = next((entry.curve.parameters for entry in shown if entry.curve.parameters), 0)
+    if parameters:
+        chance = 2 / math.sqrt(parameters)
+        shapes.insert(0, _chance_band(chance))
+        annotations.append(_chance_label(chance, parameters))
+    newest = shown[-1].curve if shown else None
+    if (
+        newest is not None
+        and newest.cosines
+        and newest.cosines[-1] is None
+        and any(c is not None for c in newest.cosines)
+    ):
+        annotations.append(
+            {
+                "text": NO_COSINE,
+                "xref": "paper",
+                "yref": "paper",
+                "x": 1,
+                "y": 0.02,
+                "xanchor": "right",
+                "yanchor": "bottom",
+                "showarrow": False,
+                "font": {"size": 11, "color": "#666666"},
+                "bgcolor": "rgba(255,255,255,0.85)",
+            }
+        )
+    title = (
+        f"surrogate–ES gradient cosine · {env_label}<br><sup>+1: the real episodes confirm the simulator's "
+        "direction · −1: they contradict it</sup>"
+    )
+    figure_layout = layout(title, "episodes", f"cosine {env_label}", shapes=shapes, annotations=annotations)
+    figure_layout["margin"] = {**figure_layout["margin"], "t": 48}
+    figure_layout["showlegend"] = False  # the runs' colours are the cost plot's, named in its legend
+    figure_layout["yaxis"] = {"range": [-1, 1], "title": {"text": "cosine"}, "zeroline": True}
+    if extent > 0:  # the cost plot's episodes, also where the newest iterations have no cosine
+        figure_layout["xaxis"]["range"] = [0, extent]
     return {"data": traces, "layout": figure_layout}
+
+
+def _chance_band(half_width: float) -> dict:
+    return {
+        "type": "rect",
+        "xref": "paper",
+        "x0": 0,
+        "x1": 1,
+        "yref": "y",
+        "y0": -half_width,
+        "y1": half_width,
+        "fillcolor": "rgba(120,120,120,0.25)",
+        "line": {"width": 0},
+        "layer": "below",
+    }
+
+
+def _chance_label(half_width: float, parameters: int) -> dict:
+    return {
+        "x": 1,
+        "y": half_width,
+        "xref": "paper",
+        "yref": "y",
+        "text": f"a random direction (n = {parameters:,}): within ±{half_width:.2g}",
+        "showarrow": False,
+        "xanchor": "right",
+        "yanchor": "bottom",
+        "font": {"size": 10, "color": "#666666"},
+        "bgcolor": "rgba(255,255,255,0.75)",
+    }

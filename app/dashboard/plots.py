@@ -206,8 +206,9 @@ class LearningPanel:
         has_cosines = any(c is not None for s in shown for c in s.curve.cosines)
         if self.cosine.handle.visible != has_cosines:
             self.cosine.handle.visible = has_cosines  # Vanilla-ES and CMA-ES have no surrogate
-        if has_cosines and self.cosine.due(shape, ()):
-            self.cosine.draw(cosine_figure(shown, env_label), shape, ())
+        structure = _structure(shown, False)  # a new marker is drawn at once, as on the cost plot
+        if has_cosines and self.cosine.due(shape, structure):
+            self.cosine.draw(cosine_figure(shown, env_label), shape, structure)
 
     def _refresh_race(self, snapshot: Snapshot) -> None:
         race = snapshot.race

@@ -37,13 +37,16 @@ class Marker:
 @dataclass
 class RunCurve:
     """What the plots need of one run: per iteration its episodes, centroid cost, its running median,
-    the evaluation backend and the surrogate cosine; the live changes; the latest search plane.
+    the evaluation backend, the surrogate cosine and its running mean; the live changes; the latest
+    search plane; and n, the policy's parameter count (for the cosine's chance level).
 
     The median is the bold curve: at P = 1 one centroid evaluation on the reality model jumps between
     about 3 and 18, and a median of the last ``SMOOTHING_WINDOW`` costs ignores such single outliers where
     a mean would smear each one over the window. It is causal (only earlier costs), so points are only
     ever appended, and it restarts at every change, so the curve after a marker shows the new settings
-    alone instead of averaging them with the old ones for a window.
+    alone instead of averaging them with the old ones for a window. The cosine's running *mean* (over
+    the same window, restarting at the same changes) is its bold curve: a cosine is bounded, so there
+    are no outliers to ignore, and its mean is the average agreement the plot is read for.
     """
 
     number: int
@@ -55,10 +58,12 @@ class RunCurve:
     costs: list[float] = field(default_factory=list)
     cosines: list[float | None] = field(default_factory=list)
     medians: list[float] = field(default_factory=list)
+    cosine_means: list[float] = field(default_factory=list)  # nan where the window holds no cosine
     backends: list[str] = field(default_factory=list)
     markers: list[Marker] = field(default_factory=list)
     plane: dict | None = None  # the newest iteration's search plane (``optimizers.plane``)
     tag: str = ""  # what the label's run number is followed by (a loaded run's name)
+    parameters: int = 0  # n, the policy's parameter count (0: not known)
     _window_start: int = 0  # index of the first cost the running median looks at
 
     def append(self, record: dict) -> None:
@@ -70,6 +75,7 @@ class RunCurve:
         self.backends.append(str(record.get("backend", "")))
         self.plane = record.get("plane")
         self.medians.append(self._median_at(len(self.costs) - 1))
+        self.cosine_means.append(self._cosine_mean_at(len(self.costs) - 1))
 
     def mark(self, text: str, *, backend: bool) -> None:
         """The last appended iteration is the first with changed settings (``text``): a marker, and the
@@ -79,6 +85,7 @@ class RunCurve:
         self.markers.append(Marker(self.iterations[index], before, text, backend))
         self._window_start = index
         self.medians[index] = self._median_at(index)
+        self.cosine_means[index] = self._cosine_mean_at(index)
 
     def best_by_backend(self) -> dict[str, float]:
         """The lowest centroid cost measured on each evaluation backend (costs of different backends are
@@ -97,6 +104,11 @@ class RunCurve:
         middle = len(window) // 2
         return window[middle] if len(window) % 2 else (window[middle - 1] + window[middle]) / 2
 
+    def _cosine_mean_at(self, index: int) -> float:
+        start = max(self._window_start, index - SMOOTHING_WINDOW + 1)
+        window = [cosine for cosine in self.cosines[start : index + 1] if cosine is not None]
+        return math.fsum(window) / len(window) if window else math.nan
+
     def copy(self) -> RunCurve:
         return dataclasses.replace(
             self,
@@ -105,6 +117,7 @@ class RunCurve:
             costs=list(self.costs),
             cosines=list(self.cosines),
             medians=list(self.medians),
+            cosine_means=list(self.cosine_means),
             backends=list(self.backends),
             markers=list(self.markers),
         )

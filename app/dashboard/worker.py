@@ -121,7 +121,13 @@ class Worker:
                     runs.new_run_path(self.runs_dir, number, leg.config),
                     live=LiveConfig(leg.config),
                 )
-                curve = runs.RunCurve(number, f"race: {leg.label}", plan.env_label, trainer.run_dir.path)
+                curve = runs.RunCurve(
+                    number,
+                    f"race: {leg.label}",
+                    plan.env_label,
+                    trainer.run_dir.path,
+                    parameters=int(trainer.theta.size),
+                )
                 legs.append(ActiveRun(number, trainer, curve))
         except Exception as error:
             for made in legs:
@@ -150,7 +156,12 @@ class Worker:
     @staticmethod
     def _curve(number: int, config: TrainConfig, trainer: Trainer, tag: str) -> runs.RunCurve:
         return runs.RunCurve(
-            number, run_label(number, config, tag), environment_label(config), trainer.run_dir.path, tag=tag
+            number,
+            run_label(number, config, tag),
+            environment_label(config),
+            trainer.run_dir.path,
+            tag=tag,
+            parameters=int(trainer.theta.size),
         )
 
 

@@ -1,6 +1,6 @@
 """The curves that carry the comparison, without a browser: the running median and its restarts, markers
-at live changes with the settings in effect, best cost per backend, figures of bounded size, the race's
-plot and standings, and the search-plane figure."""
+at live changes with the settings in effect, best cost per backend, figures of bounded size, the
+surrogate–ES cosine read like the costs, the race's plot and standings, and the search-plane figure."""
 
 from __future__ import annotations
 
@@ -16,9 +16,11 @@ from app.dashboard import TrainingSession
 from app.dashboard.choices import DASHBOARD_DEFAULTS
 from app.dashboard.curves import (
     BACKEND_MARKER_COLOR,
+    NO_COSINE,
     POINTS,
     FigureJSON,
     Shown,
+    cosine_figure,
     cost_figure,
     curve_traces,
     min_max_decimated,
@@ -29,6 +31,7 @@ from app.dashboard.race import RACE_COLORS, RaceView, race_plan
 from app.dashboard.race_panel import hex_color, race_figure, standings_markdown
 from app.dashboard.runs import SMOOTHING_WINDOW, RunCurve
 from app.run_dir import RunDirectory
+from app.tasks import make_task
 from optimizers.plane import guided_sampling, search_plane
 
 pytestmark = pytest.mark.timeout(180)
@@ -188,6 +191,65 @@ def session(tmp_path):
     assert not [t for t in threading.enumerate() if t.name == "training-session"]
 
 
+def test_the_cosine_plot_lines_up_with_the_costs_and_shows_its_mean_its_changes_gaps_and_chance():
+    """Episodes on x (as the cost plot, above it), the running mean bold and restarting at each change, the
+    changes marked, no line across the α = 1 iterations (no surrogate, so no cosine), and the band a random
+    direction of n dimensions stays in (±2/√n)."""
+    rng = np.random.default_rng(1)
+    curve = RunCurve(1, "#1", "pendulum", Path("."), parameters=4801)
+    cosines = [*(0.3 + 0.4 * rng.standard_normal(30)), *[None] * 20, *(0.2 + 0.4 * rng.standard_normal(25))]
+    for iteration, cosine in enumerate(cosines):
+        curve.append(
+            {**record(iteration, 3.0), "surrogate_cosine": None if cosine is None else float(cosine)}
+        )
+        if iteration in (30, 50):
+            curve.mark("α 0.115 → 1" if iteration == 30 else "α 1 → 0.02", backend=False)
+    assert curve.cosine_means[29] == pytest.approx(np.mean(cosines[15:30]))
+    assert all(math.isnan(mean) for mean in curve.cosine_means[30:50])
+    assert curve.cosine_means[50] == pytest.approx(cosines[50])  # restarted at the change
+    assert curve.cosine_means[-1] == pytest.approx(np.mean(cosines[60:75]))
+    figure = cosine_figure([Shown(curve, "#1f77b4")], "pendulum")
+    raw, mean = figure["data"]
+    assert figure["layout"]["xaxis"]["title"]["text"] == "episodes"
+    assert figure["layout"]["xaxis"]["range"] == [0, curve.episodes[-1]]
+    gap = (curve.episodes[29], curve.episodes[50])  # the last cosine before α = 1 and the first after
+    for trace in (raw, mean):
+        assert trace["x"].count(None) == 1 and trace["y"].count(None) == 1
+        cut = trace["x"].index(None)
+        assert max(trace["x"][:cut]) <= gap[0] and min(trace["x"][cut + 1 :]) >= gap[1]
+    assert mean["y"][mean["x"].index(curve.episodes[-1])] == pytest.approx(curve.cosine_means[-1], abs=1e-3)
+    texts = [annotation["text"] for annotation in figure["layout"]["annotations"]]
+    assert texts[:2] == ["α 0.115 → 1, it 30", "α 1 → 0.02, it 50"]
+    band = figure["layout"]["shapes"][0]
+    assert (band["y0"], band["y1"]) == pytest.approx((-2 / math.sqrt(4801), 2 / math.sqrt(4801)))
+    assert "n = 4,801" in texts[2] and NO_COSINE not in texts
+    ended_at_alpha_1 = cosine_figure(
+        [Shown(curve_of([3.0] * 3), "#1f77b4"), Shown(_ending_without(), "#d62728")], "x"
+    )
+    assert NO_COSINE in [annotation["text"] for annotation in ended_at_alpha_1["layout"]["annotations"]]
+    json.loads(FigureJSON(figure).json)  # nulls, no NaN: valid JSON
+
+
+def _ending_without() -> RunCurve:
+    curve = curve_of([3.0] * 5, number=2)
+    curve.append({**record(5, 3.0), "surrogate_cosine": None})
+    return curve
+
+
+def test_a_cosine_figure_after_2000_iterations_is_no_larger_than_after_100():
+    rng = np.random.default_rng(2)
+    cosines = np.clip(0.3 + 0.4 * rng.standard_normal(2000), -1, 1)
+    sizes = {}
+    for length in (100, 400, 2000):
+        curve = RunCurve(1, "#1", "pendulum", Path("."), parameters=4801)
+        for iteration in range(length):
+            curve.append({**record(iteration, 3.0), "surrogate_cosine": float(cosines[iteration])})
+        figure = cosine_figure([Shown(curve, "#1f77b4")], "pendulum")
+        assert all(len(trace["x"]) <= POINTS for trace in figure["data"])
+        sizes[length] = len(FigureJSON(figure).json)
+    assert max(sizes.values()) <= 1.15 * sizes[100], sizes
+
+
 def step(session: TrainingSession, times: int = 1) -> None:
     for _ in range(times):
         done = len(session.snapshot().runs[-1].costs)
@@ -219,6 +281,7 @@ def test_a_live_change_marks_the_curve_and_the_legend_and_header_say_what_is_in_
     labels = [a["text"] for a in figure["layout"]["annotations"]]
     assert f"α {FAST.alpha:g} → 1, it {marker.iteration}" in labels
     assert curve.medians[-1] == curve.costs[-1]
+    assert curve.parameters == make_task(FAST).theta0.size  # the cosine plot's chance level
 
 
 def test_a_change_of_backend_is_marked_and_best_costs_are_kept_per_backend(session):

@@ -15,6 +15,7 @@ import re
 import pytest
 
 from app.dashboard.choices import DASHBOARD_DEFAULTS as DEFAULTS
+from app.dashboard.curves import NO_COSINE
 from app.dashboard.race import RACE_BUDGETS, race_plan
 from app.run_dir import RunDirectory
 from tests.dashboard.browser_support import (
@@ -55,8 +56,12 @@ def test_a_live_alpha_change_draws_its_marker(page, dashboard):
     type_into(alpha_field(page), "1")
     rows = dashboard.wait_for_rows(lambda rows: rows and rows[-1]["alpha"] == 1.0)
     first = next(row for row in rows if row["alpha"] == 1.0)["iteration"]
-    # The marker, labelled with the change and the iteration it took effect at, on the cost plot.
-    page.get_by_text(f"α {DEFAULTS.alpha:g} → 1, it {first}", exact=True).wait_for(timeout=30_000)
+    # The marker, labelled with the change and the iteration it took effect at, on the cost plot and on
+    # the cosine plot under it, which says why it has no more points.
+    marker = page.get_by_text(f"α {DEFAULTS.alpha:g} → 1, it {first}", exact=True)
+    marker.first.wait_for(timeout=30_000)
+    page.get_by_text(NO_COSINE, exact=True).wait_for(timeout=30_000)
+    assert marker.count() == 2
     # The header and the legend name the settings in effect, no longer the run's starting ones (the
     # events box keeps its history: "new run #1 ... α=0.544").
     page.get_by_text(re.compile(r"Training · training #1 Guided-ES · pendulum · reality · α=1 σ=")).wait_for()
