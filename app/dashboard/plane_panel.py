@@ -8,7 +8,8 @@ to scale on both axes: the 2P perturbations as points (filled θ+ε, open θ−�
 distribution they were drawn from, the surrogate, the ES estimate and the step as arrows (one common scale
 factor, printed, so that their directions and the step's length compare), and below a bar splitting the
 expected ‖ε‖² between the full space (α) and the surrogate subspace (1 − α). A smaller α moves the
-perturbations' energy into the subspace: the ellipse stretches along e1 and thins across it.
+perturbations' energy into the subspace: the ellipse grows along the subspace's directions (e1, and e2
+as far as it lies in the subspace) and thins across it.
 """
 
 from __future__ import annotations
@@ -31,9 +32,12 @@ SAMPLE_COLOR, ELLIPSE_COLOR = "#1f77b4", "rgba(31,119,180,0.15)"
 FULL_COLOR, SUBSPACE_COLOR = "#9ecae1", "#74c476"
 EXPLANATION = (
     "Points: this iteration's 2P perturbations ±ε, projected (θ units). Ellipse: 1 σ of the distribution "
-    "they were drawn from: a small α stretches it along the surrogate. The estimate is a weighted sum of "
-    "the perturbations, so they lie far out along e2. Arrows: the surrogate's and the estimate's descent "
-    "directions and the step taken. Bar: how α splits E‖ε‖² between the full space and the subspace."
+    "they were drawn from, along e1 and e2. A small α puts most of the search into the subspace of the "
+    "last k surrogates: the ellipse is large along every direction of that subspace (so it is round when "
+    "e2 lies in it too, as the estimate mostly does) and thin across it; at α = 1 (plain ES) it is a "
+    "circle: every direction alike. The estimate is a weighted sum of the perturbations: the pairs "
+    "that moved it lie out along e2. Arrows: the surrogate's and the estimate's descent directions and "
+    "the step taken. Bar: how α splits E‖ε‖² between the full space and the subspace."
 )
 
 
