@@ -150,7 +150,7 @@ def test_reproduce_pendulum_end_to_end_then_resume_skips_every_run(tmp_path):
         "--budget",
         str(budget),
         "--jobs",
-        "2",
+        "1",
         "--out",
         str(out),
     )
@@ -195,7 +195,7 @@ def test_reproduce_pendulum_end_to_end_then_resume_skips_every_run(tmp_path):
 @pytest.mark.timeout(600)
 def test_tune_runs_equal_budgets_skips_a_saturated_seed_and_scores_sim_only_by_deployment(tmp_path):
     out = tmp_path / "tuning"
-    flags = ("--configs", "2", "--seeds", "1", "--jobs", "2", "--out", str(out))
+    flags = ("--configs", "2", "--seeds", "1", "--jobs", "1", "--out", str(out))
     pretrained = run_cli(
         "tune", "pendulum", "--method", "guided_pretrained", "--budget", "30", *flags, cwd=tmp_path
     )
