@@ -277,63 +277,15 @@ def cosine_figure(shown: Sequence[Shown], env_label: str) -> dict:
     has standard deviation 1/√n), so that a class sees at once whether the real episodes confirm the
     simulator's direction (above the band), contradict it (below) or say nothing (inside)."""
     extent = max((entry.curve.episodes[-1] for entry in shown if entry.curve.episodes), default=0)
-    traces = []
-    for entry in shown:
-        curve, start = entry.curve, entry.start
-        xs = curve.episodes[start:]
-        cosines = [math.nan if c is None else c for c in curve.cosines[start:]]
-        raw_x, raw_y = with_gaps(min_max_decimated, xs, cosines, bucket_width(extent, POINTS // 2))
-        mean_x, mean_y = with_gaps(last_per_bucket, xs, curve.cosine_means[start:], bucket_width(extent))
-        if not raw_x:
-            continue
-        traces += [
-            {
-                "type": "scatter",
-                "mode": "lines",
-                "x": raw_x,
-                "y": raw_y,
-                "line": {"color": entry.color, "width": 1},
-                "opacity": 0.3,
-                "showlegend": False,
-                "hoverinfo": "skip",
-            },
-            {
-                "type": "scatter",
-                "mode": "lines" if len(mean_x) > 1 else "markers",
-                "x": mean_x,
-                "y": mean_y,
-                "name": f"#{curve.number}",
-                "line": {"color": entry.color, "width": 2.5},
-                "hovertemplate": "%{y:.2f} at %{x} episodes<extra>mean</extra>",
-            },
-        ]
+    traces = [trace for entry in shown for trace in _cosine_traces(entry, extent)]
     shapes, annotations = marker_shapes(shown)
     parameters = next((entry.curve.parameters for entry in shown if entry.curve.parameters), 0)
     if parameters:
         chance = 2 / math.sqrt(parameters)
         shapes.insert(0, _chance_band(chance))
         annotations.append(_chance_label(chance, parameters))
-    newest = shown[-1].curve if shown else None
-    if (
-        newest is not None
-        and newest.cosines
-        and newest.cosines[-1] is None
-        and any(c is not None for c in newest.cosines)
-    ):
-        annotations.append(
-            {
-                "text": NO_COSINE,
-                "xref": "paper",
-                "yref": "paper",
-                "x": 1,
-                "y": 0.02,
-                "xanchor": "right",
-                "yanchor": "bottom",
-                "showarrow": False,
-                "font": {"size": 11, "color": "#666666"},
-                "bgcolor": "rgba(255,255,255,0.85)",
-            }
-        )
+    if shown and _ends_without_cosine(shown[-1].curve):
+        annotations.append(_corner_note(NO_COSINE))
     title = (
         f"surrogate–ES gradient cosine · {env_label}<br><sup>+1: the real episodes confirm the simulator's "
         "direction · −1: they contradict it</sup>"
@@ -345,6 +297,51 @@ def cosine_figure(shown: Sequence[Shown], env_label: str) -> dict:
     if extent > 0:  # the cost plot's episodes, also where the newest iterations have no cosine
         figure_layout["xaxis"]["range"] = [0, extent]
     return {"data": traces, "layout": figure_layout}
+
+
+def _cosine_traces(entry: Shown, extent: float) -> list[dict]:
+    """One run's faint raw cosines and bold running mean (none before its first cosine)."""
+    curve, start = entry.curve, entry.start
+    xs = curve.episodes[start:]
+    cosines = [math.nan if c is None else c for c in curve.cosines[start:]]
+    raw_x, raw_y = with_gaps(min_max_decimated, xs, cosines, bucket_width(extent, POINTS // 2))
+    mean_x, mean_y = with_gaps(last_per_bucket, xs, curve.cosine_means[start:], bucket_width(extent))
+    if not raw_x:
+        return []
+    raw = {"type": "scatter", "mode": "lines", "x": raw_x, "y": raw_y, "opacity": 0.3, "hoverinfo": "skip"}
+    mean = {
+        "type": "scatter",
+        "mode": "lines" if len(mean_x) > 1 else "markers",
+        "x": mean_x,
+        "y": mean_y,
+        "name": f"#{curve.number}",
+        "hovertemplate": "%{y:.2f} at %{x} episodes<extra>mean</extra>",
+    }
+    return [
+        {**raw, "line": {"color": entry.color, "width": 1}},
+        {**mean, "line": {"color": entry.color, "width": 2.5}},
+    ]
+
+
+def _ends_without_cosine(curve: RunCurve) -> bool:
+    """A run with cosines whose newest iteration has none: a live change to α = 1 (Guided-ES then builds
+    no surrogate; the other strategies never have a cosine, and their plot is hidden)."""
+    return bool(curve.cosines) and curve.cosines[-1] is None and any(c is not None for c in curve.cosines)
+
+
+def _corner_note(text: str) -> dict:
+    return {
+        "text": text,
+        "xref": "paper",
+        "yref": "paper",
+        "x": 1,
+        "y": 0.02,
+        "xanchor": "right",
+        "yanchor": "bottom",
+        "showarrow": False,
+        "font": {"size": 11, "color": "#666666"},
+        "bgcolor": "rgba(255,255,255,0.85)",
+    }
 
 
 def _chance_band(half_width: float) -> dict:
