@@ -1,7 +1,8 @@
 """The race: Guided-ES, Vanilla-ES and CMA-ES side by side from the same θ0 and seed, each at its own tuned
 settings from the reproduction protocol, with one episode budget for all, on the evaluation backend in
 use. A frozen plan says what runs; ``next_leg`` keeps the legs level (the one furthest behind in episodes
-goes next), so the three curves grow together on screen; ``result_card`` says who got where first.
+goes next), so the three curves grow together on screen; ``result_card`` says who got where first, by the
+reproduction's rule (a cost held for several measurements in a row, not one lucky evaluation).
 """
 
 from __future__ import annotations
@@ -12,8 +13,9 @@ from dataclasses import dataclass
 
 from app.config import TrainConfig
 from app.dashboard.choices import ALGORITHM_LABELS, MAX_ITERATIONS, environment_label
-from app.dashboard.runs import RunCurve
-from app.experiments.protocol import MASS_SPRING, PENDULUM
+from app.dashboard.runs import SMOOTHING_WINDOW, RunCurve
+from app.experiments.protocol import MASS_SPRING, PENDULUM, SUSTAINED_MEASUREMENTS
+from app.experiments.summary import episodes_to as sustained_episodes_to
 from app.presets import preset
 
 RACE_ALGORITHMS = ("guided", "vanilla", "cma")
@@ -100,11 +102,20 @@ def next_leg(episodes: Sequence[int], finished: Sequence[bool]) -> int | None:
 
 
 def episodes_to(curve: RunCurve, threshold: float) -> int | None:
-    """Episodes spent when the centroid's cost first measured at or below ``threshold``."""
-    for episodes, cost in zip(curve.episodes, curve.costs, strict=True):
-        if math.isfinite(cost) and cost <= threshold:
-            return episodes
-    return None
+    """Episodes spent when the centroid's cost reached ``threshold`` to stay: the reproduction's rule
+    (``app.experiments.summary.episodes_to``), the first of ``SUSTAINED_MEASUREMENTS`` measurements in a
+    row at or below it. One lucky evaluation is no arrival: at P = 1 on the reality model a centroid
+    measures anywhere between about 3 and 18."""
+    rows = [
+        {"episodes": episodes, "cost": cost if math.isfinite(cost) else None}
+        for episodes, cost in zip(curve.episodes, curve.costs, strict=True)
+    ]
+    return sustained_episodes_to(rows, threshold)
+
+
+def final_median(curve: RunCurve) -> float:
+    """Where the bold curve ends: the running median of the last measurements (nan before the first)."""
+    return next((median for median in reversed(curve.medians) if math.isfinite(median)), math.nan)
 
 
 def result_card(plan: RacePlan, curves: Sequence[RunCurve]) -> str:
@@ -121,8 +132,9 @@ def result_card(plan: RacePlan, curves: Sequence[RunCurve]) -> str:
         ]
         lines.append(f"- cost ≤ {threshold:g}: " + ", ".join(parts))
     finals = [
-        f"{leg.label} {curve.costs[-1]:.4g}" if curve.costs else f"{leg.label} –"
+        f"{leg.label} {final_median(curve):.4g}" if curve.costs else f"{leg.label} –"
         for leg, curve in zip(plan.legs, curves, strict=True)
     ]
-    lines.append("- final cost: " + ", ".join(finals))
+    lines.append(f"- final cost (median of the last {SMOOTHING_WINDOW}): " + ", ".join(finals))
+    lines.append(f"- reached: the first of {SUSTAINED_MEASUREMENTS} measurements in a row at or below it")
     return "\n".join(lines)

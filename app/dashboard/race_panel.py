@@ -14,7 +14,7 @@ from app.dashboard.curves import (
     waiting_note,
     y_axis,
 )
-from app.dashboard.race import RaceView, episodes_to
+from app.dashboard.race import RaceView, episodes_to, final_median
 
 FINISH_COLOR = "#222222"
 THRESHOLD_COLOR = "#999999"
@@ -101,12 +101,12 @@ def race_figure(race: RaceView) -> dict:
 
 
 def standings_markdown(race: RaceView) -> str:
-    """While the race runs: each leg's episodes, its median cost now and when it first reached each
+    """While the race runs: each leg's episodes, its median cost now and when it reached each
     threshold, best first."""
     plan = race.plan
     rows = []
     for leg, curve in zip(plan.legs, race.curves, strict=True):
-        median = next((m for m in reversed(curve.medians) if math.isfinite(m)), math.nan)
+        median = final_median(curve)
         spent = curve.episodes[-1] if curve.episodes else 0
         reached = [
             f"≤ {threshold:g} at {episodes}"

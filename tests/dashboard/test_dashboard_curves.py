@@ -27,7 +27,7 @@ from app.dashboard.curves import (
 )
 from app.dashboard.plane_panel import plane_figure
 from app.dashboard.plots import stats_markdown
-from app.dashboard.race import RACE_COLORS, RaceView, race_plan
+from app.dashboard.race import RACE_COLORS, RaceView, episodes_to, final_median, race_plan, result_card
 from app.dashboard.race_panel import hex_color, race_figure, standings_markdown
 from app.dashboard.runs import SMOOTHING_WINDOW, RunCurve
 from app.run_dir import RunDirectory
@@ -159,6 +159,25 @@ def test_the_race_plot_has_the_legs_in_their_colours_and_a_finish_line():
     standings = standings_markdown(race).splitlines()
     assert "CMA-ES" in standings[1]  # it descended fastest here, so it leads
     assert all(f"150/{plan.budget} episodes" in line for line in standings[1:])
+
+
+def test_the_race_card_counts_a_threshold_reached_when_it_holds_as_the_reproduction_does():
+    """One lucky evaluation is no arrival: the card uses the reproduction's rule, the first of five
+    measurements in a row at or below the threshold; its final costs are where the bold curves end."""
+    plan = race_plan(DASHBOARD_DEFAULTS)
+    lucky = [9.0] * 10 + [5.0] + [9.0] * 10  # once below 6, never again
+    holds = [9.0] * 10 + [5.5, 5.0, 5.8, 4.9, 5.2] + [9.0]  # five in a row from iteration 10
+    broken = [9.0] * 10 + [5.5, 5.0, math.nan, 4.9, 5.2, 5.0, 5.1, 5.3, 9.0]  # a failed one breaks a run
+    curves = tuple(curve_of(costs, number=index + 1) for index, costs in enumerate((lucky, holds, broken)))
+    assert [episodes_to(curve, 6) for curve in curves] == [None, 33, 42]  # 3 episodes an iteration
+    card = result_card(plan, curves).splitlines()
+    first, second, third = (leg.label for leg in plan.legs)
+    expected = f"- cost ≤ 6: {second} 33 episodes, {third} 42 episodes, {first} not within {plan.budget}"
+    assert expected in card
+    window = SMOOTHING_WINDOW
+    finals = [final_median(curve) for curve in curves]
+    assert finals == [9.0, np.median(holds[-window:]), pytest.approx(np.nanmedian(broken[-window:]))]
+    assert any(line.startswith(f"- final cost (median of the last {window}): {first} 9, ") for line in card)
 
 
 def test_the_plane_figure_stretches_along_the_surrogate_at_small_alpha():

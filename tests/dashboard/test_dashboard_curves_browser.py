@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import json
 import re
+import statistics
 
 import pytest
 
 from app.dashboard.choices import DASHBOARD_DEFAULTS as DEFAULTS
 from app.dashboard.curves import NO_COSINE
 from app.dashboard.race import RACE_BUDGETS, race_plan
+from app.dashboard.runs import SMOOTHING_WINDOW
 from app.run_dir import RunDirectory
 from tests.dashboard.browser_support import (
     CHROMIUM,
@@ -103,10 +105,10 @@ def test_race_at_the_defaults_runs_all_three_legs_to_the_same_budget_and_shows_t
     configs = [json.loads((path.parent / "config.json").read_text()) for path in _race_paths(dashboard)]
     assert {config["seed"] for config in configs} == {DEFAULTS.seed}
     assert {config["episodes_budget"] for config in configs} == {budget}
-    card = page.get_by_text(re.compile(r"^final cost: ")).first.inner_text()
+    card = page.get_by_text(re.compile(r"^final cost \(median of the last 15\): ")).first.inner_text()
     for leg in plan.legs:
-        assert leg.label in card
-        final = logs[leg.algo][-1]["cost"]
+        # Where the bold curve ends: the median of the leg's last 15 centroid costs.
+        final = statistics.median(row["cost"] for row in logs[leg.algo][-SMOOTHING_WINDOW:])
         assert f"{leg.label} {final:.4g}" in card
     for threshold in plan.thresholds:
         page.get_by_text(re.compile(rf"^cost ≤ {threshold:g}: ")).first.wait_for(timeout=10_000)

@@ -249,7 +249,7 @@ def test_the_race_runs_three_tuned_methods_side_by_side_from_the_same_theta0_to_
     assert spreads and max(spreads) <= max(per_iteration)
     # The centroid's first cost is θ0's on the deterministic DRS: the same for all three.
     assert len({curve.costs[0] for curve in race.curves}) == 1
-    assert "cost ≤ 3" in race.card and "final cost: Guided-ES" in race.card
+    assert "cost ≤ 3" in race.card and "final cost (median of the last 15): Guided-ES" in race.card
     assert any(event.text.startswith("race finished") for event in snapshot.events)
     # The run from before the race is kept, paused, and continues on Start.
     assert len(snapshot.runs) == 1 and not snapshot.running and len(snapshot.runs[0].costs) == 1
