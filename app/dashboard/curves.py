@@ -330,18 +330,9 @@ def _ends_without_cosine(curve: RunCurve) -> bool:
 
 
 def _corner_note(text: str) -> dict:
-    return {
-        "text": text,
-        "xref": "paper",
-        "yref": "paper",
-        "x": 1,
-        "y": 0.02,
-        "xanchor": "right",
-        "yanchor": "bottom",
-        "showarrow": False,
-        "font": {"size": 11, "color": "#666666"},
-        "bgcolor": "rgba(255,255,255,0.85)",
-    }
+    """A smaller grey note in the plot's bottom right corner, over the curve's newest end."""
+    corner = {"x": 1, "y": 0.02, "xanchor": "right", "yanchor": "bottom", "bgcolor": "rgba(255,255,255,0.85)"}
+    return {**waiting_note(text), **corner, "font": {"size": 11, "color": "#666666"}}
 
 
 def _chance_band(half_width: float) -> dict:
