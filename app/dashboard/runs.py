@@ -96,17 +96,20 @@ class RunCurve:
                 best[backend] = cost
         return best
 
+    def _window(self, index: int) -> slice:
+        """The iterations the running statistics at ``index`` look at: the last ``SMOOTHING_WINDOW``,
+        none before the latest change."""
+        return slice(max(self._window_start, index - SMOOTHING_WINDOW + 1), index + 1)
+
     def _median_at(self, index: int) -> float:
-        start = max(self._window_start, index - SMOOTHING_WINDOW + 1)
-        window = sorted(cost for cost in self.costs[start : index + 1] if math.isfinite(cost))
+        window = sorted(cost for cost in self.costs[self._window(index)] if math.isfinite(cost))
         if not window:
             return math.nan
         middle = len(window) // 2
         return window[middle] if len(window) % 2 else (window[middle - 1] + window[middle]) / 2
 
     def _cosine_mean_at(self, index: int) -> float:
-        start = max(self._window_start, index - SMOOTHING_WINDOW + 1)
-        window = [cosine for cosine in self.cosines[start : index + 1] if cosine is not None]
+        window = [cosine for cosine in self.cosines[self._window(index)] if cosine is not None]
         return math.fsum(window) / len(window) if window else math.nan
 
     def copy(self) -> RunCurve:
