@@ -106,11 +106,8 @@ def episodes_to(curve: RunCurve, threshold: float) -> int | None:
     (``app.experiments.summary.episodes_to``), the first of ``SUSTAINED_MEASUREMENTS`` measurements in a
     row at or below it. One lucky evaluation is no arrival: at P = 1 on the reality model a centroid
     measures anywhere between about 3 and 18."""
-    rows = [
-        {"episodes": episodes, "cost": cost if math.isfinite(cost) else None}
-        for episodes, cost in zip(curve.episodes, curve.costs, strict=True)
-    ]
-    return sustained_episodes_to(rows, threshold)
+    rows = [{"episodes": e, "cost": cost} for e, cost in zip(curve.episodes, curve.costs, strict=True)]
+    return sustained_episodes_to(rows, threshold)  # a failed (nan) measurement breaks a run there too
 
 
 def final_median(curve: RunCurve) -> float:
