@@ -91,6 +91,7 @@ class SceneView:
         self.updates_sent = 0  # scene updates (one batch per tick) since start; read by the benchmark
         self._drawing: Drawing | None = None
         self._at_rest: ReplayPair | None = None
+        self._framed_aspects: dict[int, float] = {}  # client id -> the aspect its camera was framed for
         self._thread = threading.Thread(target=self._run, name="scene-replay", daemon=True)
 
     def start(self) -> None:
@@ -139,7 +140,25 @@ class SceneView:
             aspect = client.camera.aspect
         except (AssertionError, ZeroDivisionError):  # the client has not reported its canvas yet
             aspect = DEFAULT_ASPECT
+        else:
+            self._framed_aspects[client.client_id] = aspect
         _aim(client, self.camera_pose(aspect))
+
+    def follow_aspect(self, client: viser.ClientHandle) -> None:
+        """Frame ``client``'s camera again whenever its canvas takes a new shape: a new page starts with
+        the camera framed for ``DEFAULT_ASPECT``, and a window narrower or wider than 1280 × 760, a panel
+        laid out late or a resized window would otherwise leave the robot too small or cut off. Orbiting
+        keeps the aspect, so the user's own view is left alone."""
+
+        def reported(camera: viser.CameraHandle) -> None:
+            framed = self._framed_aspects.get(client.client_id)
+            if framed is None or abs(camera.aspect - framed) > 0.01 * framed:
+                self.frame_camera(client)
+
+        client.camera.on_update(reported)
+
+    def forget(self, client: viser.ClientHandle) -> None:
+        self._framed_aspects.pop(client.client_id, None)
 
     def _run(self) -> None:
         clock, last = 0.0, time.monotonic()

@@ -76,9 +76,12 @@ class Dashboard:
         port: int = 8080,
         gate: PresenterGate | None = None,
         session_started: bool = False,
+        replay_speed: float = 1.0,
     ):
         """``session_started``: the caller already started the session's thread (to warm it up while
-        viser loads, see ``app.dashboard_cmd``); otherwise ``start`` starts it."""
+        viser loads, see ``app.dashboard_cmd``); otherwise ``start`` starts it. ``replay_speed``: the
+        replay slider's value at start (0 freezes the scene)."""
+        self.replay_speed = replay_speed
         self.session, self.host, self.requested_port = session, host, port
         self.session_started = session_started
         self.allowed_hosts = served_hosts(host)
@@ -111,6 +114,7 @@ class Dashboard:
         self.plane = SearchPlanePanel(self.server, self.learning.panel)
         self.replays = ReplayWorker(self.session)
         self.scene = SceneView(self.server, self.session, self.replays)
+        self.scene.speed = self.replay_speed
         self.server.on_client_connect(self._connected)
         self.server.on_client_disconnect(self._disconnected)
         if not self.session_started:
@@ -170,6 +174,7 @@ class Dashboard:
             classroom=self.classroom,
         )
         panel.show_runs(self._list_runs())
+        self.scene.follow_aspect(client)
         with self._panels_lock:
             self.panels[client.client_id] = panel
 
@@ -179,6 +184,7 @@ class Dashboard:
         if panel is not None:
             panel.close()
         self.gate.forget(client.client_id)
+        self.scene.forget(client)
 
     def _list_runs(self) -> list[str]:
         """The loadable runs; runs whose names cannot be listed are named once in the events."""

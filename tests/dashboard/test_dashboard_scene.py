@@ -30,7 +30,7 @@ from app.dashboard.scene import scene_legend
 from app.presets import MASS_SPRING_GUIDED, PENDULUM_GUIDED
 from sims.pendulum_model import HANGING_ANGLE
 from sims.robots import GROUND_HEIGHT
-from tests.dashboard.browser_support import CHROMIUM
+from tests.dashboard.browser_support import CHROMIUM, FROZEN_REPLAY
 
 pytestmark = pytest.mark.timeout(240)
 WAIT_S = 120.0
@@ -110,7 +110,7 @@ def test_the_legend_names_the_colours():
 @pytest.fixture(scope="module")
 def robot_dashboard(tmp_path_factory):
     session = TrainingSession(MASS_SPRING_GUIDED, tmp_path_factory.mktemp("runs"), autostart=True)
-    dashboard = Dashboard(session, port=0, gate=PresenterGate())
+    dashboard = Dashboard(session, port=0, gate=PresenterGate(), replay_speed=FROZEN_REPLAY)
     dashboard.start()
     yield dashboard
     dashboard.stop()
@@ -146,11 +146,14 @@ def browser_camera(dashboard: Dashboard, settle: float = 1.5):
 @pytest.mark.slow
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed (.ci/run installs it)")
 def test_the_robotB_view_frames_the_robot_and_frame_camera_brings_it_back(browser, robot_dashboard):
-    page = browser.new_page(viewport={"width": 1280, "height": 760})
+    # Not the 1280 × 760 window the first camera is framed for (camera.DEFAULT_ASPECT): the page's own
+    # canvas, once reported, must be framed again (it once was left at a fifth of a wider canvas).
+    page = browser.new_page(viewport={"width": 1600, "height": 700})
     page.route("**/*", lambda r: r.continue_() if "//127.0.0.1:" in r.request.url else r.abort())
     page.goto(f"http://127.0.0.1:{robot_dashboard.port}")
     page.get_by_text("Strategy", exact=True).wait_for(timeout=60_000)
     drawing = drawn_robot(robot_dashboard)
+    robot_dashboard.session.pause()  # a trained robot is drawn: the browser's software WebGL gets the cores
     position, rotation, fov, aspect = browser_camera(robot_dashboard)
     fraction = width_fraction(drawing.drawn_points, position, rotation, fov, aspect)
     assert 0.25 <= fraction <= 0.5, f"the robot spans {fraction:.0%} of the view's width"
@@ -164,7 +167,7 @@ def test_the_robotB_view_frames_the_robot_and_frame_camera_brings_it_back(browse
     canvas = page.locator("canvas").first.bounding_box()
     page.mouse.move(canvas["x"] + 200, canvas["y"] + 380)
     page.mouse.down()
-    page.mouse.move(canvas["x"] + 520, canvas["y"] + 200, steps=12)
+    page.mouse.move(canvas["x"] + 520, canvas["y"] + 200, steps=4)
     page.mouse.up()
     page.mouse.wheel(0, 1500)
     moved = browser_camera(robot_dashboard)
@@ -174,6 +177,10 @@ def test_the_robotB_view_frames_the_robot_and_frame_camera_brings_it_back(browse
     page.get_by_role("button", name="Frame camera").click()
     position, rotation, fov, aspect = browser_camera(robot_dashboard)
     assert width_fraction(drawing.drawn_points, position, rotation, fov, aspect) >= 0.25
+    page.set_viewport_size({"width": 1000, "height": 760})  # a narrower window is framed again
+    position, rotation, fov, narrower = browser_camera(robot_dashboard)
+    assert narrower < aspect - 0.1
+    assert 0.25 <= width_fraction(drawing.drawn_points, position, rotation, fov, narrower) <= 0.5
     page.close()
 
 
