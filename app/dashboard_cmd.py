@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from app.errors import ConfigError
+from app.limits import REPLAY_SPEED_RANGE
 from app.network import BindError, check_bindable
 from app.paths import require_creatable_directory
 
@@ -45,10 +46,19 @@ class DashboardCommand:
     """Start training at once (--no-autostart: wait for Start or Step)."""
     runs_dir: Path = Path("runs")
     """Every run the dashboard starts writes a trainer run directory here."""
+    replay_speed: float = 1.0
+    """Replay speed at start, in [0, 4]; 0 freezes the scene (a browser without a GPU then rests)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.port, bool) or not 1 <= self.port <= 65535:
             raise ConfigError(f"--port = {self.port!r} is invalid: must be an integer in [1, 65535]")
+        low, high = REPLAY_SPEED_RANGE
+        speed = self.replay_speed
+        if isinstance(speed, bool) or not isinstance(speed, int | float) or not low <= speed <= high:
+            raise ConfigError(
+                f"--replay-speed = {speed!r} is invalid: must be a number in [{low:g}, {high:g}] "
+                "(0 freezes the scene, 1 is real time)"
+            )
         if not self.share_lan and not _is_loopback(self.host):
             raise ConfigError(
                 f"--host = {self.host!r} would serve the network without a presenter token: "
@@ -83,7 +93,14 @@ def run(command: DashboardCommand) -> int:
     session.start_thread()
     from app.dashboard.server import Dashboard
 
-    dashboard = Dashboard(session, host=command.bind_host, port=command.port, gate=gate, session_started=True)
+    dashboard = Dashboard(
+        session,
+        host=command.bind_host,
+        port=command.port,
+        gate=gate,
+        session_started=True,
+        replay_speed=command.replay_speed,
+    )
     stopping = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stopping.set())
     try:

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 from app.errors import flag
 
+REPLAY_SPEED_RANGE = (0.0, 4.0)
+"""The dashboard's replay speed: scene seconds per wall-clock second; 0 freezes the replay."""
 GAP_RANGE = (0.0, 2.0)
 """The pendulum reality model's sim-to-real gap: 0 = the DRS model, 1 = the default rig, 2 = exaggerated."""
 

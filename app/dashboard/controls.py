@@ -40,13 +40,13 @@ from app.dashboard.relevance import show_what_applies
 from app.dashboard.scene import SceneView, scene_legend
 from app.dashboard.session import TrainingSession
 from app.errors import ConfigError
+from app.limits import REPLAY_SPEED_RANGE
 
 DEBOUNCE_S = 0.4
 # Settings that take effect on the rig only once it answers: until then their widgets show the session's.
 RIG_SETTINGS = ("backend", "gap")
 NO_RUNS = "(no saved runs)"
 LESSON_LINKS = " *The Concepts folder at the bottom explains every knob.*"
-SPEED_RANGE = (0.0, 4.0)
 
 
 class ControlPanel:
@@ -146,7 +146,7 @@ class ControlPanel:
     def _build_view(self, gui: viser.GuiApi) -> None:
         with gui.add_folder("View", order=7):
             self.speed = gui.add_slider(
-                "replay speed", *SPEED_RANGE, 0.1, self.scene.speed, hint=hint("speed")
+                "replay speed", *REPLAY_SPEED_RANGE, 0.1, self.scene.speed, hint=hint("speed")
             )
             self.speed.on_update(self._guarded(self.speed, self._set_speed))
             self.overlay = gui.add_checkbox("overlay", self.scene.overlay, hint=hint("overlay"))
@@ -320,7 +320,7 @@ class ControlPanel:
         self.on_change()
 
     def _set_speed(self, value: float) -> None:
-        self.scene.speed = min(max(float(value), SPEED_RANGE[0]), SPEED_RANGE[1])
+        self.scene.speed = min(max(float(value), REPLAY_SPEED_RANGE[0]), REPLAY_SPEED_RANGE[1])
         self.on_change()
 
     def _set_overlay(self, value: bool) -> None:

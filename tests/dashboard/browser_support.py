@@ -26,12 +26,20 @@ def ges_drs() -> str:
     return shutil.which("ges-drs") or str(Path(sys.executable).parent / "ges-drs")
 
 
+# The replay the browser tests' dashboards start with: frozen. Chromium here draws WebGL in software, and
+# a moving scene (redrawn at every scene update) took its page from ~57 to 5-10 frames a second beside
+# training on 2 cores; input events wait for frames, so a click or a screenshot then waited 30 s on a
+# loaded CI machine. A frozen scene is still drawn whenever its content changes. No test reads the motion.
+FROZEN_REPLAY = 0.0
+
+
 class DashboardProcess:
     """``ges-drs dashboard ARGS`` with its stdout lines collected by a reader thread."""
 
-    def __init__(self, runs_dir: Path, *args: str):
+    def __init__(self, runs_dir: Path, *args: str, replay_speed: float = FROZEN_REPLAY):
         self.runs_dir, self.port = runs_dir, free_port()
         command = [ges_drs(), "dashboard", "--port", str(self.port), "--runs-dir", str(runs_dir), *args]
+        command += ["--replay-speed", str(replay_speed)]
         self.process = subprocess.Popen(
             command,
             stdout=subprocess.PIPE,
@@ -89,6 +97,7 @@ class DashboardProcess:
 
 def open_page(browser, url: str):
     page = browser.new_page(viewport={"width": 1280, "height": 760})
+    page.set_default_timeout(60_000)  # a click waits for a frame, which a loaded 2-core machine delays
     # Nothing but the dashboard itself may be contacted.
     page.route(
         "**/*", lambda route: route.continue_() if "//127.0.0.1:" in route.request.url else route.abort()

@@ -325,6 +325,15 @@ def test_the_command_binds_loopback_unless_shared_on_the_lan():
         DashboardCommand(port=0)
 
 
+def test_the_replay_speed_at_start_is_checked_against_the_sliders_range():
+    assert DashboardCommand(replay_speed=0).replay_speed == 0 and DashboardCommand().replay_speed == 1.0
+    for bad in (-0.5, 4.5, float("nan"), True, "fast"):
+        with pytest.raises(
+            ConfigError, match=r"--replay-speed = .* is invalid: must be a number in \[0, 4\]"
+        ):
+            DashboardCommand(replay_speed=bad)
+
+
 EMULATOR_LINE = r"rig: connected to /dev/pts/\d+ \(emulator, firmware 'ges-drs emulator', max current 3 A\)"
 
 
