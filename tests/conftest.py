@@ -36,11 +36,20 @@ SERIAL_FILES = (
 )
 
 
+# Files whose tests share a costly module-scoped fixture besides the browser (a local Ray instance).
+SHARED_FIXTURE_FILES = ("test_experiments_ray.py",)
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Every test that opens a page gets the ``browser`` marker (``-m "not browser"`` leaves them out);
-    the timing-sensitive ones get ``serial``."""
+    the timing-sensitive ones get ``serial``. The browser tests of one file, and the tests of the
+    ``SHARED_FIXTURE_FILES``, share one worker (``xdist_group``, under ``--dist loadgroup``): each
+    file's Chromium, dashboard or Ray instance is started once, not once on each of two workers."""
     for item in items:
         if "browser" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.browser)
+            item.add_marker(pytest.mark.xdist_group(item.path.name))
+        elif item.path.name in SHARED_FIXTURE_FILES:
+            item.add_marker(pytest.mark.xdist_group(item.path.name))
         if item.path.name in SERIAL_FILES:
             item.add_marker(pytest.mark.serial)

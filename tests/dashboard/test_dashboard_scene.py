@@ -127,20 +127,20 @@ def drawn_robot(dashboard: Dashboard) -> RobotDrawing:
     raise AssertionError("the robot was never drawn from a rollout")
 
 
-def browser_camera(dashboard: Dashboard, settle: float = 1.5):
-    """The camera the page reports (position, rotation, fov, aspect), once it has stopped moving."""
+def browser_camera(dashboard: Dashboard):
+    """The camera the page last reported: position, rotation, fov, aspect."""
     (client,) = dashboard.server.get_clients().values()
-    previous = None
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        camera = client.camera
-        now = (tuple(camera.position), tuple(camera.wxyz), camera.fov, camera.aspect)
-        if now == previous:
-            break
-        previous = now
-        time.sleep(settle)
-    position, wxyz, fov, aspect = previous
-    return np.array(position), wxyz_to_matrix(np.array(wxyz)), fov, aspect
+    camera = client.camera
+    return np.array(camera.position), wxyz_to_matrix(np.array(camera.wxyz)), camera.fov, camera.aspect
+
+
+def camera_when(dashboard: Dashboard, condition, timeout: float = 30.0):
+    """The page's camera once ``condition(camera)`` holds (a new pose reaches the page and comes back in
+    its next report), or the last one reported after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while not condition(camera := browser_camera(dashboard)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return camera
 
 
 @pytest.mark.slow
@@ -154,10 +154,16 @@ def test_the_robotB_view_frames_the_robot_and_frame_camera_brings_it_back(browse
     page.get_by_text("Strategy", exact=True).wait_for(timeout=60_000)
     drawing = drawn_robot(robot_dashboard)
     robot_dashboard.session.pause()  # a trained robot is drawn: the browser's software WebGL gets the cores
-    position, rotation, fov, aspect = browser_camera(robot_dashboard)
-    fraction = width_fraction(drawing.drawn_points, position, rotation, fov, aspect)
-    assert 0.25 <= fraction <= 0.5, f"the robot spans {fraction:.0%} of the view's width"
-    centre = project(drawing.drawn_points, position, rotation, fov, aspect).mean(axis=0)
+    points = drawing.drawn_points
+
+    def framed(camera) -> bool:
+        return 0.25 <= width_fraction(points, *camera) <= 0.5
+
+    camera = camera_when(robot_dashboard, lambda camera: framed(camera) and camera[3] > 1.5)
+    position, rotation, fov, aspect = camera
+    assert aspect > 1.5, f"the page reported a canvas of aspect {aspect:.2f}, not its 1600 × 700 window's"
+    assert framed(camera), f"the robot spans {width_fraction(points, *camera):.0%} of the view's width"
+    centre = project(points, position, rotation, fov, aspect).mean(axis=0)
     assert -0.8 < centre[0] < 0.0 and -0.8 < centre[1] < 0.8  # left of the control panel, on screen
     # The floor is seen from above: its depth (front edge to the ghost lane's far side) spans screen height.
     floor = np.array([[ANCHOR_X, -0.1, GROUND_HEIGHT], [ANCHOR_X, GHOST_LANE + 0.1, GROUND_HEIGHT]])
@@ -170,17 +176,14 @@ def test_the_robotB_view_frames_the_robot_and_frame_camera_brings_it_back(browse
     page.mouse.move(canvas["x"] + 520, canvas["y"] + 200, steps=4)
     page.mouse.up()
     page.mouse.wheel(0, 1500)
-    moved = browser_camera(robot_dashboard)
-    assert width_fraction(drawing.drawn_points, *moved) < 0.2 or not np.allclose(
-        moved[0], position, atol=0.05
-    )
+    moved = camera_when(robot_dashboard, lambda camera: not np.allclose(camera[0], position, atol=0.05))
+    assert not np.allclose(moved[0], position, atol=0.05), "orbiting did not move the camera"
     page.get_by_role("button", name="Frame camera").click()
-    position, rotation, fov, aspect = browser_camera(robot_dashboard)
-    assert width_fraction(drawing.drawn_points, position, rotation, fov, aspect) >= 0.25
+    camera = camera_when(robot_dashboard, lambda camera: np.allclose(camera[0], position, atol=1e-3))
+    assert np.allclose(camera[0], position, atol=1e-3) and framed(camera), "Frame camera did not frame it"
     page.set_viewport_size({"width": 1000, "height": 760})  # a narrower window is framed again
-    position, rotation, fov, narrower = browser_camera(robot_dashboard)
-    assert narrower < aspect - 0.1
-    assert 0.25 <= width_fraction(drawing.drawn_points, position, rotation, fov, narrower) <= 0.5
+    camera = camera_when(robot_dashboard, lambda camera: framed(camera) and camera[3] < aspect - 0.1)
+    assert camera[3] < aspect - 0.1 and framed(camera), (camera[3], width_fraction(points, *camera))
     page.close()
 
 
