@@ -11,6 +11,8 @@ import textwrap
 SCRIPT = textwrap.dedent(
     """
     import jax, numpy as np
+    from app.compile_cache import enable_compilation_cache
+    enable_compilation_cache()  # GES_DRS_COMPILE_CACHE, as tests/conftest.py set it for this run
     from sims import mass_spring, pendulum
     assert len(jax.devices()) == 2, jax.devices()
     keys = jax.random.split(jax.random.key(0), 43)
