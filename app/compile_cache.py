@@ -41,9 +41,22 @@ def cache_directory() -> Path | None:
 def enable_compilation_cache() -> Path | None:
     """Point JAX at the persistent cache (before the first compilation); the directory, or None when it is
     off or cannot be created (then JAX compiles as before: a cache is no reason to refuse to start)."""
-    directory = cache_directory()
+    return use_cache_directory(cache_directory())
+
+
+def active_cache_directory() -> str | None:
+    """The directory this process's JAX caches its programs in (None when off, or JAX not loaded): what a
+    worker process it starts is pointed at, so that a sweep's workers share the command's cache."""
+    jax = sys.modules.get("jax")
+    return None if jax is None else jax.config.jax_compilation_cache_dir
+
+
+def use_cache_directory(directory: str | Path | None) -> Path | None:
+    """Cache every program JAX compiles in ``directory``; the directory, or None (nothing cached) when it is
+    None or cannot be created."""
     if directory is None:
         return None
+    directory = Path(directory)
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal, Protocol
 
+from app.compile_cache import active_cache_directory, use_cache_directory
 from app.errors import ConfigError
 from app.experiments.runs import RunOutcome, RunSpec, execute_run
 from optimizers.hyperparameters import require_count
@@ -168,6 +169,7 @@ class _ProcessSlots:
     def __init__(self, cores: int, execute: Execute):
         self.busy = 0
         self._cores = cores
+        self._cache = active_cache_directory()  # the command's; None when it caches nothing
         self._execute = execute
         self._context = multiprocessing.get_context("spawn")
         self._idle: list[ProcessPoolExecutor] = []
@@ -202,7 +204,10 @@ class _ProcessSlots:
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
-            max_workers=1, mp_context=self._context, initializer=_share_cores, initargs=(self._cores,)
+            max_workers=1,
+            mp_context=self._context,
+            initializer=_prepare_worker,
+            initargs=(self._cores, self._cache),
         )
 
 
@@ -215,12 +220,13 @@ class _RayTasks:
         self.busy = 0
         self._ray = ray
         self._cores = cores
+        self._cache = active_cache_directory()  # the command's; None when it caches nothing
         self._execute = execute
         self._task = ray.remote(num_cpus=1, max_retries=0)(_attempt_with_cores)
         self._running: dict[object, RunSpec] = {}
 
     def submit(self, spec: RunSpec) -> None:
-        self._running[self._task.remote(self._execute, spec, self._cores)] = spec
+        self._running[self._task.remote(self._execute, spec, self._cores, self._cache)] = spec
         self.busy += 1
 
     def next_finished(self) -> tuple[RunSpec, RunOutcome | RunFailure | WorkerDied]:
@@ -270,9 +276,19 @@ def _attempt(execute: Execute, spec: RunSpec) -> RunOutcome | RunFailure:
         return RunFailure(spec, _first_line(error))
 
 
-def _attempt_with_cores(execute: Execute, spec: RunSpec, cores: int) -> RunOutcome | RunFailure:
-    _share_cores(cores)
+def _attempt_with_cores(
+    execute: Execute, spec: RunSpec, cores: int, cache: str | None
+) -> RunOutcome | RunFailure:
+    _prepare_worker(cores, cache)
     return _attempt(execute, spec)
+
+
+def _prepare_worker(cores: int, cache: str | None) -> None:
+    """A worker's set-up before its run: its share of the cores, and the command's compilation cache (a
+    sweep's runs compile the same programs: each worker would otherwise compile them all again)."""
+    _share_cores(cores)
+    if cache is not None:
+        use_cache_directory(cache)
 
 
 def _first_line(error: BaseException) -> str:
