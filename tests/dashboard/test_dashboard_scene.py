@@ -134,12 +134,18 @@ def browser_camera(dashboard: Dashboard):
     return np.array(camera.position), wxyz_to_matrix(np.array(camera.wxyz)), camera.fov, camera.aspect
 
 
+def canvas_aspect(page) -> float:
+    return page.evaluate(
+        "() => { const c = document.querySelector('canvas'); return c.clientWidth / c.clientHeight; }"
+    )
+
+
 def camera_when(dashboard: Dashboard, condition, timeout: float = 30.0):
     """The page's camera once ``condition(camera)`` holds (a new pose reaches the page and comes back in
     its next report), or the last one reported after ``timeout``."""
     deadline = time.monotonic() + timeout
     while not condition(camera := browser_camera(dashboard)) and time.monotonic() < deadline:
-        time.sleep(0.1)
+        time.sleep(0.2)
     return camera
 
 
@@ -159,9 +165,14 @@ def test_the_robotB_view_frames_the_robot_and_frame_camera_brings_it_back(browse
     def framed(camera) -> bool:
         return 0.25 <= width_fraction(points, *camera) <= 0.5
 
-    camera = camera_when(robot_dashboard, lambda camera: framed(camera) and camera[3] > 1.5)
+    def settled(camera) -> bool:
+        """The camera was reported for the canvas as it is laid out now (the control panel docks after
+        the first report, which is for the whole window)."""
+        return abs(camera[3] - canvas_aspect(page)) < 0.01 and framed(camera)
+
+    camera = camera_when(robot_dashboard, settled)
     position, rotation, fov, aspect = camera
-    assert aspect > 1.5, f"the page reported a canvas of aspect {aspect:.2f}, not its 1600 × 700 window's"
+    assert abs(aspect - canvas_aspect(page)) < 0.01, (aspect, canvas_aspect(page))
     assert framed(camera), f"the robot spans {width_fraction(points, *camera):.0%} of the view's width"
     centre = project(points, position, rotation, fov, aspect).mean(axis=0)
     assert -0.8 < centre[0] < 0.0 and -0.8 < centre[1] < 0.8  # left of the control panel, on screen
@@ -182,8 +193,8 @@ def test_the_robotB_view_frames_the_robot_and_frame_camera_brings_it_back(browse
     camera = camera_when(robot_dashboard, lambda camera: np.allclose(camera[0], position, atol=1e-3))
     assert np.allclose(camera[0], position, atol=1e-3) and framed(camera), "Frame camera did not frame it"
     page.set_viewport_size({"width": 1000, "height": 760})  # a narrower window is framed again
-    camera = camera_when(robot_dashboard, lambda camera: framed(camera) and camera[3] < aspect - 0.1)
-    assert camera[3] < aspect - 0.1 and framed(camera), (camera[3], width_fraction(points, *camera))
+    camera = camera_when(robot_dashboard, settled)
+    assert camera[3] < aspect - 0.1 and settled(camera), (camera[3], width_fraction(points, *camera))
     page.close()
 
 
