@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from app.errors import ConfigError
-from app.limits import REPLAY_SPEED_RANGE
+from app.limits import REPLAY_SPEED
 from app.network import BindError, check_bindable
 from app.paths import require_creatable_directory
 
@@ -52,13 +52,10 @@ class DashboardCommand:
     def __post_init__(self) -> None:
         if isinstance(self.port, bool) or not 1 <= self.port <= 65535:
             raise ConfigError(f"--port = {self.port!r} is invalid: must be an integer in [1, 65535]")
-        low, high = REPLAY_SPEED_RANGE
-        speed = self.replay_speed
-        if isinstance(speed, bool) or not isinstance(speed, int | float) or not low <= speed <= high:
-            raise ConfigError(
-                f"--replay-speed = {speed!r} is invalid: must be a number in [{low:g}, {high:g}] "
-                "(0 freezes the scene, 1 is real time)"
-            )
+        try:
+            REPLAY_SPEED.check("--replay-speed", self.replay_speed)
+        except ValueError as error:
+            raise ConfigError(f"{error} (0 freezes the scene, 1 is real time)") from None
         if not self.share_lan and not _is_loopback(self.host):
             raise ConfigError(
                 f"--host = {self.host!r} would serve the network without a presenter token: "

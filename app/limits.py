@@ -26,8 +26,6 @@ from dataclasses import dataclass
 
 from app.errors import flag
 
-REPLAY_SPEED_RANGE = (0.0, 4.0)
-"""The dashboard's replay speed: scene seconds per wall-clock second; 0 freezes the replay."""
 GAP_RANGE = (0.0, 2.0)
 """The pendulum reality model's sim-to-real gap: 0 = the DRS model, 1 = the default rig, 2 = exaggerated."""
 
@@ -77,6 +75,9 @@ LIMITS: dict[str, Limit] = {
     "probe_pairs": Limit(1, 100, integer=True),
 }
 """Field name -> its valid range; the ``OPTIONAL_SETTINGS`` may also be None."""
+REPLAY_SPEED = Limit(0.0, 4.0)
+"""The dashboard's replay speed (its slider, ``--replay-speed``): scene seconds per wall-clock second;
+0 freezes the replay."""
 OPTIONAL_SETTINGS = ("episodes_budget", "sim_lr", "probe_pairs")
 """None means: no budget; the shooting optimiser's lr is --lr; adaptive α probes k + 1 pairs."""
 

@@ -40,7 +40,7 @@ from app.dashboard.relevance import show_what_applies
 from app.dashboard.scene import SceneView, scene_legend
 from app.dashboard.session import TrainingSession
 from app.errors import ConfigError
-from app.limits import REPLAY_SPEED_RANGE
+from app.limits import REPLAY_SPEED
 
 DEBOUNCE_S = 0.4
 # Settings that take effect on the rig only once it answers: until then their widgets show the session's.
@@ -146,7 +146,7 @@ class ControlPanel:
     def _build_view(self, gui: viser.GuiApi) -> None:
         with gui.add_folder("View", order=7):
             self.speed = gui.add_slider(
-                "replay speed", *REPLAY_SPEED_RANGE, 0.1, self.scene.speed, hint=hint("speed")
+                "replay speed", REPLAY_SPEED.low, REPLAY_SPEED.high, 0.1, self.scene.speed, hint=hint("speed")
             )
             self.speed.on_update(self._guarded(self.speed, self._set_speed))
             self.overlay = gui.add_checkbox("overlay", self.scene.overlay, hint=hint("overlay"))
@@ -320,7 +320,7 @@ class ControlPanel:
         self.on_change()
 
     def _set_speed(self, value: float) -> None:
-        self.scene.speed = min(max(float(value), REPLAY_SPEED_RANGE[0]), REPLAY_SPEED_RANGE[1])
+        self.scene.speed = REPLAY_SPEED.clamp(float(value))
         self.on_change()
 
     def _set_overlay(self, value: bool) -> None:
