@@ -222,7 +222,7 @@ class _RayTasks:
         self._cores = cores
         self._cache = active_cache_directory()  # the command's; None when it caches nothing
         self._execute = execute
-        self._task = ray.remote(num_cpus=1, max_retries=0)(_attempt_with_cores)
+        self._task = ray.remote(num_cpus=1, max_retries=0)(_attempt_in_worker)
         self._running: dict[object, RunSpec] = {}
 
     def submit(self, spec: RunSpec) -> None:
@@ -276,7 +276,7 @@ def _attempt(execute: Execute, spec: RunSpec) -> RunOutcome | RunFailure:
         return RunFailure(spec, _first_line(error))
 
 
-def _attempt_with_cores(
+def _attempt_in_worker(
     execute: Execute, spec: RunSpec, cores: int, cache: str | None
 ) -> RunOutcome | RunFailure:
     _prepare_worker(cores, cache)
