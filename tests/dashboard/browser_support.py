@@ -95,8 +95,8 @@ class DashboardProcess:
         assert self.process.returncode == 0, "".join(self.output)
 
 
-def open_page(browser, url: str):
-    page = browser.new_page(viewport={"width": 1280, "height": 760})
+def open_page(browser, url: str, width: int = 1280, height: int = 760):
+    page = browser.new_page(viewport={"width": width, "height": height})
     page.set_default_timeout(60_000)  # a click waits for a frame, which a loaded 2-core machine delays
     # Nothing but the dashboard itself may be contacted.
     page.route(

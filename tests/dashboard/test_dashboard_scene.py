@@ -30,7 +30,7 @@ from app.dashboard.scene import scene_legend
 from app.presets import MASS_SPRING_GUIDED, PENDULUM_GUIDED
 from sims.pendulum_model import HANGING_ANGLE
 from sims.robots import GROUND_HEIGHT
-from tests.dashboard.browser_support import CHROMIUM, FROZEN_REPLAY
+from tests.dashboard.browser_support import CHROMIUM, FROZEN_REPLAY, open_page
 
 pytestmark = pytest.mark.timeout(240)
 WAIT_S = 120.0
@@ -154,10 +154,7 @@ def camera_when(dashboard: Dashboard, condition, timeout: float = 30.0):
 def test_the_robotB_view_frames_the_robot_and_frame_camera_brings_it_back(browser, robot_dashboard):
     # Not the 1280 × 760 window the first camera is framed for (camera.DEFAULT_ASPECT): the page's own
     # canvas, once reported, must be framed again (it once was left at a fifth of a wider canvas).
-    page = browser.new_page(viewport={"width": 1600, "height": 700})
-    page.route("**/*", lambda r: r.continue_() if "//127.0.0.1:" in r.request.url else r.abort())
-    page.goto(f"http://127.0.0.1:{robot_dashboard.port}")
-    page.get_by_text("Strategy", exact=True).wait_for(timeout=60_000)
+    page = open_page(browser, f"http://127.0.0.1:{robot_dashboard.port}", 1600, 700)
     drawing = drawn_robot(robot_dashboard)
     robot_dashboard.session.pause()  # a trained robot is drawn: the browser's software WebGL gets the cores
     points = drawing.drawn_points
